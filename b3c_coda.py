@@ -1,0 +1,418 @@
+"""FACMAC+B3C with CODA's attentional communication (Kim & Sycara 2025; CODA section 3.2), one file.
+
+    python b3c_coda.py --task hc-k1 --dataset e-m2             # FACMAC+B3C+CODA
+    python b3c_coda.py --task hc-k1 --dataset e-m2 --no-comm   # FACMAC+B3C, everything else identical
+
+Decentralised tanh-Gaussian actors (one network shared by the agents, with a one-hot agent id) learn
+from an offline dataset with a behaviour-cloning term and a critic-clipped, normalised Q objective.
+With communication, every agent encodes its observation, sends a message d_k = 8 wide, and acts on
+its own encoding and the attention over all agents' messages. No messages exist in the data: the
+communication is trained only through the actor objective (Eq. 7). The critic never sees messages.
+"""
+
+import csv
+import math
+import os
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import tyro
+
+import data
+import envs
+
+
+@dataclass
+class Args:
+    task: str = "hc-k1"
+    """task name of envs.py (hop, ant, hc, hc-k0, hc-k1, sw-k0, pp-0.5, ...)"""
+    dataset: str = "e-m2"
+    """quality (e, m, mr, m1, m2), mixture (me, e-m1, e-m2, m1-m2, e-m) or a .npz / .hdf5 file"""
+    comm: bool = True
+    """learn communication (CODA); --no-comm trains plain FACMAC+B3C"""
+    seed: int = 0
+    """seed of the network initialisation, the batch sampling and the evaluation environments"""
+    device: str = "auto"
+    """cpu, cuda, or auto (cuda when available)"""
+    bf16: bool = False
+    """run the networks under bfloat16 autocast (weights, optimiser and losses stay float32)"""
+    threads: int = 0
+    """torch CPU threads (0: torch's default, one per core)"""
+    run_name: str = ""
+    """folder under runs/ (default b3c_coda__<task>__<dataset>__<seed>, b3c__... with --no-comm)"""
+    save_model: bool = True
+    """write runs/<run>/model.pt (weights, args, dataset statistics) at every evaluation"""
+    resume: bool = False
+    """continue training from runs/<run>/checkpoint.pt"""
+    eval_only: str = ""
+    """path of a model.pt to load and evaluate, without training"""
+    benchmark: bool = False
+    """time the update alone (sampling + one training iteration) and exit"""
+
+    # Algorithm specific arguments
+    alpha: float | None = None
+    """RL coefficient of Eq. 4 / 7 (default: paper Table 2 for the task and dataset)"""
+    clip_m: float | None = None
+    """critic clip R* = M x the dataset's largest episode return, Eq. 3 (default: paper Table 2)"""
+    beta: float = 1.0
+    """behaviour-cloning coefficient of Eq. 4 / 7"""
+    iterations: int = 1_000_000
+    """training iterations (one actor and one critic update each)"""
+    batch_size: int = 128
+    """transitions per iteration"""
+    learning_rate: float = 5e-4
+    """Adam learning rate of the actor and the critic"""
+    gamma: float = 0.99
+    """discount factor"""
+    tau: float = 0.005
+    """soft update rate of the target critic and mixer"""
+    grad_clip: float = 1.0
+    """gradient norm clip"""
+    hidden: int = 256
+    """width of the actor and critic layers"""
+    mixer_embed: int = 32
+    """embedding width of the QMIX-style mixer"""
+    message_dim: int = 8
+    """d_k, the width of every agent's message (paper appendix A)"""
+    heads: int = 1
+    """attention heads over the messages (Eq. 5 is one head of width d_k)"""
+    eval_every: int = 50_000
+    """iterations between evaluations"""
+    eval_episodes: int = 0
+    """evaluation episodes run in parallel (0: 32 for MaMuJoCo, 100 for predator-prey)"""
+    log_every: int = 1000
+    """iterations between progress lines and metric rows"""
+    dataset_episodes: int | None = None
+    """episodes per base quality when the dataset is built (default: data.default_episodes)"""
+
+
+# paper Table 2: (alpha, M) of FACMAC+B3C+CODA per task family and dataset
+PAPER_ALPHA_M = {
+    "hop": {"e": (16, 1), "m": (8, 1), "mr": (0.25, 0.1), "me": (1, 1)},  # Table 2's M = 0.1 (the text says 1)
+    "ant": {"e": (1, 1), "m": (1, 1), "mr": (1, 1), "me": (0.5, 1)},
+    "hc": {"e": (16, 1), "m": (16, 1), "mr": (16, 1), "me": (16, 1)},
+    "hc-k0": {"e": (1, 1), "m1": (1, 1), "m2": (8, 1), "e-m1": (1, 1), "e-m2": (0.5, 1), "m1-m2": (1, 1)},
+    "hc-k1": {"e": (1, 1), "m1": (4, 1), "m2": (4, 1), "e-m1": (1, 1), "e-m2": (4, 1), "m1-m2": (8, 1)},
+    "sw-k0": {"e": (1, 1), "m1": (1, 1), "m2": (1, 1), "e-m1": (4, 1), "e-m2": (1, 1), "m1-m2": (0.5, 1)},
+    "pp": {"e": (8, 1), "m": (8, 1), "e-m": (8, 1)},  # e-m is not in the table: same as its parts
+}
+
+
+def paper_alpha_m(task: str, dataset: str) -> tuple[float, float] | None:
+    family = "pp" if task.startswith("pp-") else task
+    return PAPER_ALPHA_M.get(family, {}).get(dataset)
+
+
+class Communication(nn.Module):
+    """CODA's communication policy: messages c^i = f_c(e^i), self-attention over the N agents' messages
+    (Eq. 5), then a residual connection and layer norm. Agents are a tensor dimension."""
+
+    def __init__(self, encoding_dim: int, message_dim: int, heads: int):
+        super().__init__()
+        self.message = nn.Linear(encoding_dim, message_dim)  # f_c
+        self.query_key_value = nn.Linear(message_dim, 3 * message_dim, bias=False)  # W_q, W_k, W_v side by side
+        self.norm = nn.LayerNorm(message_dim)
+        self.heads = heads
+
+    def forward(self, encoding: torch.Tensor) -> torch.Tensor:  # (B, N, encoding_dim) -> (B, N, d_k)
+        c = self.message(encoding)  # (B, N, d_k) every agent's message
+        B, N, d_k = c.shape
+        q, k, v = self.query_key_value(c).view(B, N, 3, self.heads, d_k // self.heads).unbind(2)  # (B, N, H, d_k/H)
+        # Eq. 5: softmax(Q K^T / sqrt(d_k)) V over the agents. N is small, so broadcasting beats batched matmuls.
+        scores = (q[:, :, None] * k[:, None]).sum(-1) / math.sqrt(d_k // self.heads)  # (B, N_query, N_key, H)
+        received = (torch.softmax(scores, dim=2)[..., None] * v[:, None]).sum(2)  # (B, N, H, d_k/H)
+        return self.norm(c + received.reshape(B, N, d_k))  # residual connection and layer norm
+
+
+class Actor(nn.Module):
+    """Shared tanh-Gaussian policy. Agent i encodes (o^i, one_hot(i)) to e^i; the policy head acts on e^i,
+    and with communication on e^i and the attention output over all agents' messages."""
+
+    def __init__(self, n_agents, obs_dim, act_dim, hidden, comm: bool, message_dim=8, heads=1):
+        super().__init__()
+        self.register_buffer("agent_ids", torch.eye(n_agents))
+        self.encoder = nn.Sequential(nn.Linear(obs_dim + n_agents, hidden), nn.ReLU())  # f
+        self.comm = Communication(hidden, message_dim, heads) if comm else None
+        # the policy layer on [e^i, attention output]; its two blocks are separate so that the wide product
+        # keeps the hidden x hidden shape that BLAS is fastest at (no concatenation to hidden + d_k)
+        self.trunk = nn.Linear(hidden, hidden)
+        self.trunk_message = nn.Linear(message_dim, hidden, bias=False) if comm else None
+        self.mean_log_std = nn.Linear(hidden, 2 * act_dim)  # the mean and log-std heads side by side
+
+    def forward(self, obs):  # (B, N, obs_dim) -> mean, log_std of the pre-tanh Gaussian, (B, N, act_dim)
+        e = self.encoder(torch.cat([obs, self.agent_ids.expand(obs.shape[0], -1, -1)], -1))  # (B, N, hidden)
+        h = self.trunk(e)
+        if self.comm is not None:
+            h = h + self.trunk_message(self.comm(e))  # pi^i(a^i | o^i, m)
+        mean, log_std = self.mean_log_std(F.relu(h)).chunk(2, -1)
+        return mean, log_std.clamp(-5, 2)
+
+    def sample(self, obs):
+        """Reparameterised tanh-Gaussian sample (training)."""
+        mean, log_std = self(obs)
+        return torch.tanh(mean + log_std.exp() * torch.randn_like(mean))
+
+    def act(self, obs):
+        """Deterministic action tanh(mean) (evaluation)."""
+        return torch.tanh(self(obs)[0])
+
+
+class Critic(nn.Module):
+    """Shared per-agent Q(o^i, a^i, id) and FACMAC's non-monotonic QMIX mixer on the state."""
+
+    def __init__(self, n_agents, obs_dim, act_dim, state_dim, hidden, embed):
+        super().__init__()
+        self.register_buffer("agent_ids", torch.eye(n_agents))
+        self.q = nn.Sequential(nn.Linear(obs_dim + act_dim + n_agents, hidden), nn.ReLU(),
+                               nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+        self.hyper_w1 = nn.Sequential(nn.Linear(state_dim, 64), nn.ReLU(), nn.Linear(64, n_agents * embed))
+        self.hyper_b1 = nn.Linear(state_dim, embed)
+        self.hyper_w_final = nn.Sequential(nn.Linear(state_dim, 64), nn.ReLU(), nn.Linear(64, embed))
+        self.v = nn.Sequential(nn.Linear(state_dim, embed), nn.ReLU(), nn.Linear(embed, 1))
+        self.n_agents, self.embed = n_agents, embed
+
+    def agent_q(self, obs, action):  # (B, N, obs_dim), (B, N, act_dim) -> (B, N)
+        return self.q(torch.cat([obs, action, self.agent_ids.expand(obs.shape[0], -1, -1)], -1)).squeeze(-1)
+
+    def mixing(self, state):  # (B, S) -> the hypernetworks' weights of the mixer for these states
+        w1 = self.hyper_w1(state).view(-1, self.n_agents, self.embed)  # no abs: non-monotonic
+        return w1, self.hyper_b1(state), self.hyper_w_final(state), self.v(state).squeeze(-1)
+
+    @staticmethod
+    def mix(q, mixing):  # (B, N) per-agent Q -> Q_tot (B,)
+        w1, b1, w_final, v = mixing
+        hidden = F.elu((q[..., None] * w1).sum(1) + b1)  # (B, embed)
+        return (hidden * w_final).sum(-1) + v
+
+    def forward(self, state, obs, action):  # Q_tot(s, o, a), (B,)
+        return self.mix(self.agent_q(obs, action), self.mixing(state))
+
+
+def td_target(reward, done, next_q, gamma, critic_clip):
+    """Eq. 3: y = r + gamma (1 - d) min(Q'_tot(s', o', a'), R*), R* = M max_d sum_t r_{d,t}."""
+    return reward + gamma * (1 - done) * next_q.clamp(max=critic_clip)
+
+
+def actor_objective(q_policy, q_data, policy_action, data_action, alpha, beta):
+    """Eq. 4 / 7 as a loss: -w Q_tot(s, o, pi(o, m)) + beta sum_i (pi^i(o^i, m) - a^i)^2, batch means,
+    with w = alpha / mean|Q_tot(s, o, a)| held constant. Returns the loss and the BC term."""
+    w = alpha / q_data.abs().mean().detach()
+    bc = ((policy_action - data_action) ** 2).sum((1, 2)).mean()
+    return -w * q_policy.mean() + beta * bc, bc
+
+
+def soft_update(target: nn.Module, source: nn.Module, tau: float):
+    with torch.no_grad():
+        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)  # t <- t + tau (s - t)
+
+
+def evaluate(actor, task, episodes, seed, device, obs_transform=None, bf16=False):
+    """Mean and std of the deterministic return over `episodes` episodes run in parallel; one forward
+    pass per step for all environments and agents, messages exchanged every step."""
+    env = envs.make(task, episodes, seed=seed)
+    obs, state = env.reset()
+    returns, done = np.zeros(episodes), np.zeros(episodes, bool)
+    while not done.all():
+        if obs_transform == "omiga":
+            obs = data.omiga_obs(state, env.n_agents)
+        with torch.no_grad(), torch.autocast(device.type, torch.bfloat16, enabled=bf16):
+            action = actor.act(torch.as_tensor(obs, device=device)).float().cpu().numpy()
+        obs, state, reward, terminated, truncated, _ = env.step(action)
+        returns += reward * ~done
+        done |= terminated | truncated
+    env.close()
+    return float(returns.mean()), float(returns.std())
+
+
+class B3C:
+    """The networks, optimisers and one training iteration of FACMAC+B3C(+CODA)."""
+
+    def __init__(self, args: Args, n_agents, obs_dim, act_dim, state_dim, device):
+        self.args, self.device = args, device
+        self.actor = Actor(n_agents, obs_dim, act_dim, args.hidden, args.comm, args.message_dim, args.heads).to(device)
+        self.critic = Critic(n_agents, obs_dim, act_dim, state_dim, args.hidden, args.mixer_embed).to(device)
+        self.target_critic = Critic(n_agents, obs_dim, act_dim, state_dim, args.hidden, args.mixer_embed).to(device)
+        self.target_critic.load_state_dict(self.critic.state_dict())
+        self.target_critic.requires_grad_(False)
+        # fused: one kernel for all parameters (CPU and CUDA), the same update as the loop over tensors
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.learning_rate, fused=True)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=args.learning_rate, fused=True)
+
+    def actor_loss(self, batch, alpha):
+        """Eq. 7 on a batch; also returns Q_tot(s, o, a), whose graph the critic loss reuses."""
+        with torch.autocast(self.device.type, torch.bfloat16, enabled=self.args.bf16):
+            mixing = self.critic.mixing(batch["state"])  # shared by Q_tot(s, o, a) and Q_tot(s, o, pi)
+            q_data = self.critic.mix(self.critic.agent_q(batch["obs"], batch["action"]), mixing).float()  # (B,)
+            policy_action = self.actor.sample(batch["obs"])  # (B, N, act_dim), messages exchanged inside
+            self.critic.requires_grad_(False)  # the actor loss moves the actor only
+            q_agents = self.critic.agent_q(batch["obs"], policy_action)
+            self.critic.requires_grad_(True)
+            q_policy = self.critic.mix(q_agents, [m.detach() for m in mixing]).float()
+        loss, bc = actor_objective(q_policy, q_data, policy_action.float(), batch["action"], alpha, self.args.beta)
+        return loss, bc, q_data, q_policy
+
+    def critic_loss(self, batch, q_data, critic_clip):
+        """MSE of Q_tot(s, o, a) against the clipped target of Eq. 3, with a' from the current actor."""
+        with torch.no_grad(), torch.autocast(self.device.type, torch.bfloat16, enabled=self.args.bf16):
+            next_action = self.actor.sample(batch["next_obs"])
+            next_q = self.target_critic(batch["next_state"], batch["next_obs"], next_action).float()
+        return F.mse_loss(q_data, td_target(batch["reward"], batch["done"], next_q, self.args.gamma, critic_clip))
+
+    def update(self, batch, alpha, critic_clip):
+        """One iteration: actor then critic, as the official code. Returns detached metrics."""
+        actor_loss, bc, q_data, q_policy = self.actor_loss(batch, alpha)
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        nn.utils.clip_grad_norm_(self.actor.parameters(), self.args.grad_clip, foreach=True)
+        self.actor_optimizer.step()
+        critic_loss = self.critic_loss(batch, q_data, critic_clip)  # the critic is unchanged so far
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        nn.utils.clip_grad_norm_(self.critic.parameters(), self.args.grad_clip, foreach=True)
+        self.critic_optimizer.step()
+        soft_update(self.target_critic, self.critic, self.args.tau)
+        return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(), "bc_loss": bc.detach(),
+                "q_data": q_data.detach().mean(), "q_policy": q_policy.detach().mean()}
+
+    def state_dict(self):
+        return {name: getattr(self, name).state_dict() for name in
+                ("actor", "critic", "target_critic", "actor_optimizer", "critic_optimizer")}
+
+    def load_state_dict(self, state):
+        for name, value in state.items():
+            getattr(self, name).load_state_dict(value)
+
+
+def choose_device(name: str) -> torch.device:
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda: no CUDA device is available; use --device cpu")
+    return torch.device(name)
+
+
+def save_atomic(obj, path):
+    tmp = f"{path}.tmp"
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def load_model(path: str, device: torch.device):
+    """The actor of a model.pt and what evaluating it needs."""
+    saved = torch.load(path, map_location=device, weights_only=False)
+    a = Args(**saved["args"])
+    actor = Actor(saved["n_agents"], saved["obs_dim"], saved["act_dim"], a.hidden, a.comm, a.message_dim, a.heads)
+    actor.load_state_dict(saved["actor"])
+    return actor.to(device).eval(), saved
+
+
+def benchmark(args: Args, learner: B3C, buffer: data.ReplayBuffer, alpha, critic_clip, iterations=300):
+    for _ in range(30):  # warm-up
+        learner.update(buffer.sample(args.batch_size), alpha, critic_clip)
+    if learner.device.type == "cuda":
+        torch.cuda.synchronize()
+    start = time.perf_counter()
+    for _ in range(iterations):
+        metrics = learner.update(buffer.sample(args.batch_size), alpha, critic_clip)
+    metrics["critic_loss"].item()  # waits for the device
+    seconds = time.perf_counter() - start
+    print(f"benchmark {args.task} comm={args.comm} bf16={args.bf16} device={learner.device} "
+          f"threads={torch.get_num_threads()}: {iterations / seconds:.1f} iterations/s")
+
+
+if __name__ == "__main__":
+    args = tyro.cli(Args)
+    device = choose_device(args.device)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    np.random.seed(args.seed)
+    if args.eval_only:  # the task and network come from the saved model
+        actor, saved = load_model(args.eval_only, device)
+        task = saved["args"]["task"]
+        episodes = args.eval_episodes or (100 if task.startswith("pp-") else 32)
+        mean, std = evaluate(actor, task, episodes, 10_000 + args.seed, device, saved["obs_transform"], args.bf16)
+        print(f"{args.eval_only} ({task}): return {mean:.1f} +- {std:.1f} over {episodes} episodes, "
+              f"normalised score {mean / saved['dataset_return_mean']:.3f}")
+        raise SystemExit
+
+    envs.parse_task(args.task)  # an unknown task fails before any work
+    env_sizes = envs.make(args.task, 1)
+    N, obs_dim, act_dim, state_dim = env_sizes.n_agents, env_sizes.obs_dim, env_sizes.act_dim, env_sizes.state_dim
+    episodes = args.eval_episodes or (100 if args.task.startswith("pp-") else 32)
+
+    dataset = data.load(args.task, args.dataset, args.dataset_episodes)
+    obs_transform = dataset.info.get("obs_transform")
+    obs_dim = dataset.obs.shape[-1]  # OMIGA's published convention differs from the environment's
+    buffer = data.ReplayBuffer(dataset, device, seed=args.seed)
+    del dataset
+    chosen = paper_alpha_m(args.task, args.dataset)
+    alpha = args.alpha if args.alpha is not None else (chosen[0] if chosen else 1.0)
+    clip_m = args.clip_m if args.clip_m is not None else (chosen[1] if chosen else 1.0)
+    critic_clip = clip_m * buffer.return_max  # R* of Eq. 3
+    source = "given" if args.alpha is not None else ("paper Table 2" if chosen else "default, not in Table 2")
+    print(f"alpha {alpha} ({source}), M {clip_m}, R* = {critic_clip:.1f}; dataset return mean {buffer.return_mean:.1f}, "
+          f"max {buffer.return_max:.1f}, {len(buffer.transitions):,} transitions")
+
+    learner = B3C(args, N, obs_dim, act_dim, state_dim, device)
+    if args.benchmark:
+        benchmark(args, learner, buffer, alpha, critic_clip)
+        raise SystemExit
+
+    run_name = args.run_name or f"{'b3c_coda' if args.comm else 'b3c'}__{args.task}__{os.path.basename(args.dataset)}__{args.seed}"
+    run_dir = os.path.join("runs", run_name)
+    os.makedirs(run_dir, exist_ok=True)
+    checkpoint_path, metrics_path = os.path.join(run_dir, "checkpoint.pt"), os.path.join(run_dir, "metrics.csv")
+    start_iteration = 0
+    if args.resume:
+        if not os.path.exists(checkpoint_path):
+            raise FileNotFoundError(f"--resume: no checkpoint at {checkpoint_path}; run once without --resume first")
+        checkpoint = torch.load(checkpoint_path, map_location=device, weights_only=False)
+        learner.load_state_dict(checkpoint["learner"])
+        buffer.generator.set_state(checkpoint["sampler_rng"].cpu())
+        torch.set_rng_state(checkpoint["torch_rng"].cpu())
+        start_iteration = checkpoint["iteration"]
+        print(f"resumed {run_dir} at iteration {start_iteration}")
+    else:
+        with open(os.path.join(run_dir, "args.txt"), "w") as f:
+            f.write("| argument | value |\n|---|---|\n" + "\n".join(f"| {k} | {v} |" for k, v in asdict(args).items()) + "\n")
+        with open(metrics_path, "w", newline="") as f:
+            csv.writer(f).writerow(["iteration", "seconds", "critic_loss", "actor_loss", "bc_loss", "q_data", "q_policy",
+                                    "eval_return_mean", "eval_return_std", "normalized_score", "iterations_per_second"])
+
+    start_time, window_start, window, totals = time.time(), time.time(), 0, {}
+    for iteration in range(start_iteration + 1, args.iterations + 1):
+        metrics = learner.update(buffer.sample(args.batch_size), alpha, critic_clip)
+        for k, v in metrics.items():
+            totals[k] = totals.get(k, 0.0) + v  # stays on the device: no host sync per iteration
+        window += 1
+        evaluating = iteration % args.eval_every == 0 or iteration == args.iterations
+        if iteration % args.log_every and not evaluating:
+            continue
+        means = {k: (v / window).item() for k, v in totals.items()}
+        speed = window / (time.time() - window_start)
+        row = {"eval_return_mean": "", "eval_return_std": "", "normalized_score": ""}
+        print(f"iteration {iteration:>8,}  critic {means['critic_loss']:9.4f}  actor {means['actor_loss']:8.4f}  "
+              f"bc {means['bc_loss']:.4f}  Q {means['q_data']:8.2f}  {speed:6.1f} it/s", flush=True)
+        if evaluating:
+            mean, std = evaluate(learner.actor, args.task, episodes, 10_000 + args.seed, device, obs_transform, args.bf16)
+            row = {"eval_return_mean": mean, "eval_return_std": std, "normalized_score": mean / buffer.return_mean}
+            print(f"iteration {iteration:>8,}  eval return {mean:8.1f} +- {std:6.1f}  "
+                  f"normalised score {mean / buffer.return_mean:.3f}", flush=True)
+            if args.save_model:
+                save_atomic({"actor": learner.actor.state_dict(), "args": asdict(args), "n_agents": N, "obs_dim": obs_dim,
+                             "act_dim": act_dim, "obs_transform": obs_transform, "dataset_return_mean": buffer.return_mean,
+                             "alpha": alpha, "critic_clip": critic_clip, "iteration": iteration},
+                            os.path.join(run_dir, "model.pt"))
+            save_atomic({"learner": learner.state_dict(), "sampler_rng": buffer.generator.get_state(),
+                         "torch_rng": torch.get_rng_state(), "iteration": iteration}, checkpoint_path)
+        with open(metrics_path, "a", newline="") as f:
+            csv.writer(f).writerow([iteration, round(time.time() - start_time, 1), *(means[k] for k in
+                                    ("critic_loss", "actor_loss", "bc_loss", "q_data", "q_policy")),
+                                    row["eval_return_mean"], row["eval_return_std"], row["normalized_score"],
+                                    round(speed, 1)])
+        totals, window, window_start = {}, 0, time.time()

@@ -1,0 +1,405 @@
+"""Offline multi-agent datasets: roll out, cache, mix, describe, sample, and load the published formats.
+
+    dataset = data.load("hc-k1", "e-m2")          # built from policies/<task>/ the first time, then cached
+    buffer = data.ReplayBuffer(dataset, device)   # moves to the device once
+    batch = buffer.sample(128)                    # dict of tensors: state, obs, action, reward, done, next_*
+
+    python data.py --task hc-k1 --dataset e-m2 [--histogram returns.png]   # the dataset card
+
+Layout. A dataset is a list of rows; each episode of L steps has L + 1 rows, the last holding the
+observation after its final step (no action). A transition is a row that is not such a final row, and
+its next observation is the following row. Per row: state (S,), obs (N, obs_dim), action (N, act_dim),
+team reward, and the end of the episode as two facts, terminated and truncated (a time limit is not a
+terminal). Published files without final rows are loaded with every row a transition whose next row is
+the next one in the file, as their official code reads them.
+
+Qualities (SPEC 2): e, m, mr, m1, m2 are rolled out of the shipped behaviour policies
+(policies/<task>/<quality>.pt; mr from the series policies/<task>/mr/*.pt); me (OMIGA) is e and m
+whole; e-m1, e-m2, m1-m2, e-m (B3C) take the first half of each part's episodes.
+"""
+
+import glob
+import hashlib
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+import envs
+
+MIXTURES = {"me": (("e", "m"), 1.0), "e-m1": (("e", "m1"), 0.5), "e-m2": (("e", "m2"), 0.5),
+            "m1-m2": (("m1", "m2"), 0.5), "e-m": (("e", "m"), 0.5)}
+QUALITIES = ("e", "m", "mr", "m1", "m2")
+POLICY_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "policies")
+FIELDS = ("state", "obs", "action", "reward", "terminated", "truncated", "last")
+
+
+def cache_dir() -> str:
+    """Where built datasets are cached: $CODA_DATA_DIR, else ~/.cache/coda."""
+    return os.environ.get("CODA_DATA_DIR", os.path.join(os.path.expanduser("~"), ".cache", "coda"))
+
+
+def default_episodes(task: str) -> int:
+    """1000 episodes (about 1M transitions) for MaMuJoCo. Predator-prey episodes are 50 steps, so 20000
+    episodes give the same 1M transitions to learn from."""
+    return 20_000 if envs.parse_task(task)[0] == "pp" else 1000
+
+
+@dataclass
+class Dataset:
+    """Rows of an offline dataset (see the module docstring)."""
+
+    state: np.ndarray  # (R, S) float32
+    obs: np.ndarray  # (R, N, obs_dim) float32
+    action: np.ndarray  # (R, N, act_dim) float32, zero on final rows
+    reward: np.ndarray  # (R,) float32, reward of the transition starting at this row
+    terminated: np.ndarray  # (R,) bool
+    truncated: np.ndarray  # (R,) bool
+    last: np.ndarray  # (R,) bool, row is an episode's final observation (not a transition)
+    info: dict = field(default_factory=dict)  # how it was made; "obs_transform" for published files
+
+    def __post_init__(self):
+        rows = len(self.reward)
+        for name in FIELDS:
+            if len(getattr(self, name)) != rows:
+                raise ValueError(f"dataset field {name!r} has {len(getattr(self, name))} rows, expected {rows}")
+
+    @property
+    def transitions(self) -> np.ndarray:
+        """Row indices of the transitions: rows that are not final rows and have a next row."""
+        rows = np.flatnonzero(~self.last)
+        return rows[rows + 1 < len(self.last)]
+
+    def episode_returns(self) -> np.ndarray:
+        """Undiscounted return of every complete episode (those ending terminated or truncated)."""
+        ends = np.flatnonzero((self.terminated | self.truncated) & ~self.last)
+        cumulative = np.concatenate([[0.0], np.cumsum(self.reward * ~self.last, dtype=np.float64)])
+        starts = np.concatenate([[0], ends[:-1] + 1])
+        return cumulative[ends + 1] - cumulative[starts]
+
+    def episodes(self) -> list[slice]:
+        """Row slices of the episodes, final rows included."""
+        ends = np.flatnonzero((self.terminated | self.truncated) & ~self.last)
+        stops = [e + 2 if e + 1 < len(self.last) and self.last[e + 1] else e + 1 for e in ends]
+        return [slice(a, b) for a, b in zip([0] + stops[:-1], stops)]
+
+    def first_episodes(self, fraction: float) -> "Dataset":
+        parts = self.episodes()
+        return self.rows(slice(0, parts[int(round(len(parts) * fraction)) - 1].stop))
+
+    def rows(self, index) -> "Dataset":
+        return Dataset(**{name: getattr(self, name)[index] for name in FIELDS}, info=dict(self.info))
+
+
+def concatenate(parts: list[Dataset], info: dict) -> Dataset:
+    return Dataset(**{name: np.concatenate([getattr(p, name) for p in parts]) for name in FIELDS}, info=info)
+
+
+# ---------------------------------------------------------------------------------------------------
+# behaviour policies and rollouts
+
+
+def load_policy(path: str):
+    """A behaviour policy written by mappo.py: (actor, snapshot dict)."""
+    from mappo import Actor  # the exact network that trained it
+
+    snapshot = torch.load(path, weights_only=False)
+    shapes = snapshot["actor"]
+    n_agents, obs_dim = shapes["obs_norm.mean"].shape
+    actor = Actor(n_agents, obs_dim, shapes["log_std"].shape[0], snapshot["hidden"])
+    actor.load_state_dict(snapshot["actor"])
+    return actor.eval(), snapshot
+
+
+def rollout(task: str, policy_paths: list[str], episodes: int, seed: int, num_envs: int = 50,
+            progress: bool = True) -> Dataset:
+    """Stochastic rollouts of behaviour policies: `episodes` split evenly over `policy_paths` (a series
+    for medium-replay), each policy's share split evenly over up to `num_envs` parallel environments."""
+    parts, start = [], time.time()
+    shares = np.diff(np.linspace(0, episodes, len(policy_paths) + 1).round().astype(int))
+    for p, (path, share) in enumerate(zip(policy_paths, shares)):
+        actor, snapshot = load_policy(path)
+        if snapshot["task"] != task:
+            raise ValueError(f"policy {path} was trained on task {snapshot['task']!r}, not {task!r}")
+        E = min(num_envs, share)
+        quota = np.diff(np.linspace(0, share, E + 1).round().astype(int))  # episodes per environment
+        env = envs.make(task, E, seed=seed + 1000 * p)
+        noise = torch.Generator().manual_seed(seed + 1000 * p)
+        obs, state = env.reset()
+        steps, finished, shown = [], np.zeros(E, int), 0.0
+        while (finished < quota).any():
+            with torch.no_grad():
+                mean, std = actor(torch.from_numpy(obs))
+                action = (mean + std * torch.randn(mean.shape, generator=noise)).clamp(-1, 1).numpy()
+            next_obs, next_state, reward, terminated, truncated, info = env.step(action)
+            steps.append(dict(state=state, obs=obs, action=action, reward=reward, terminated=terminated,
+                              truncated=truncated, final_state=info["final_state"], final_obs=info["final_obs"],
+                              recording=finished < quota))
+            finished += (terminated | truncated) & (finished < quota)
+            obs, state = next_obs, next_state
+            if progress and (time.time() - shown > 2 or not (finished < quota).any()):
+                shown = time.time()
+                print(f"\r  policy {p + 1}/{len(policy_paths)}: {finished.sum()}/{share} episodes "
+                      f"({time.time() - start:.0f} s)", end="", file=sys.stderr, flush=True)
+        env.close()
+        steps = {k: np.stack([step[k] for step in steps], axis=1) for k in steps[0]}  # (E, T, ...)
+        parts += [_episode_rows(steps, e) for e in range(E)]
+    if progress:
+        print(file=sys.stderr)
+    return concatenate(parts, {"task": task, "policies": [os.path.basename(p) for p in policy_paths],
+                               "episodes": int(episodes), "seed": int(seed)})
+
+
+def _episode_rows(steps: dict, e: int) -> Dataset:
+    """Rows of environment e: its recorded steps, with a final row after each step that ended an episode."""
+    t = np.flatnonzero(steps["recording"][e])
+    ended = t[steps["terminated"][e, t] | steps["truncated"][e, t]]
+    order = np.argsort(np.concatenate([2 * t, 2 * ended + 1]))  # a final row follows its episode's last step
+    rows = lambda step_values, final_values: np.concatenate([step_values, final_values])[order]  # noqa: E731
+    zeros = lambda x: np.zeros((len(ended),) + x.shape[2:], x.dtype)  # noqa: E731
+    return Dataset(state=rows(steps["state"][e, t], steps["final_state"][e, ended]).astype(np.float32),
+                   obs=rows(steps["obs"][e, t], steps["final_obs"][e, ended]).astype(np.float32),
+                   action=rows(steps["action"][e, t], zeros(steps["action"])).astype(np.float32),
+                   reward=rows(steps["reward"][e, t], zeros(steps["reward"])).astype(np.float32),
+                   terminated=rows(steps["terminated"][e, t], zeros(steps["terminated"])),
+                   truncated=rows(steps["truncated"][e, t], zeros(steps["truncated"])),
+                   last=rows(np.zeros(len(t), bool), np.ones(len(ended), bool)))
+
+
+# ---------------------------------------------------------------------------------------------------
+# cache
+
+
+def save(dataset: Dataset, path: str):
+    """Write atomically: a file at `path` is always complete."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = f"{path}.tmp.{os.getpid()}"
+    with open(tmp, "wb") as f:
+        np.savez(f, **{name: getattr(dataset, name) for name in FIELDS}, info=np.array(json.dumps(dataset.info)))
+    os.replace(tmp, path)
+
+
+def load_npz(path: str) -> Dataset:
+    """A dataset saved by `save`; raises ValueError naming what is missing or damaged."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            missing = [name for name in FIELDS + ("info",) if name not in f.files]
+            if missing:
+                raise ValueError(f"{path} lacks the keys {missing}; it was not written by data.save")
+            arrays = {name: f[name] for name in FIELDS}
+            info = json.loads(str(f["info"]))
+    except ValueError:
+        raise
+    except Exception as error:  # truncated zip, bad CRC, ...
+        raise ValueError(f"{path} is damaged ({type(error).__name__}: {error}); delete it to rebuild it") from error
+    return Dataset(**arrays, info=info)
+
+
+def policy_paths(task: str, quality: str) -> list[str]:
+    folder = os.path.join(POLICY_DIR, task)
+    paths = sorted(glob.glob(os.path.join(folder, "mr", "*.pt"))) if quality == "mr" else \
+        [p for p in [os.path.join(folder, f"{quality}.pt")] if os.path.exists(p)]
+    if not paths:
+        shipped = sorted(os.path.basename(p) for p in glob.glob(os.path.join(folder, "*")))
+        raise FileNotFoundError(f"no behaviour policy for {task!r} quality {quality!r} in {folder} "
+                                f"(found: {shipped or 'nothing'}); train one with mappo.py (see README)")
+    return paths
+
+
+def build(task: str, quality: str, episodes: int | None = None, seed: int = 0) -> Dataset:
+    """A base quality rolled out of the shipped policies, cached under cache_dir(); a damaged cache file
+    is reported and rebuilt, never used."""
+    episodes = episodes or default_episodes(task)
+    paths = policy_paths(task, quality)
+    digest = hashlib.sha256(b"".join(open(p, "rb").read() for p in paths)).hexdigest()[:12]
+    path = os.path.join(cache_dir(), f"{task}-{quality}-{episodes}ep-seed{seed}-{digest}.npz")
+    if os.path.exists(path):
+        try:
+            return load_npz(path)
+        except ValueError as error:
+            print(f"warning: {error}; rebuilding it", file=sys.stderr)
+    print(f"building {task} {quality}: {episodes} episodes from {len(paths)} polic{'y' if len(paths) == 1 else 'ies'}"
+          f" -> {path}", file=sys.stderr)
+    dataset = rollout(task, paths, episodes, seed)
+    save(dataset, path)
+    return dataset
+
+
+def load(task: str, dataset: str, episodes: int | None = None, seed: int = 0) -> Dataset:
+    """A paper dataset by quality or mixture name, or a file (.npz of `save`, or a published .hdf5)."""
+    envs.parse_task(task)  # unknown task: clear error first
+    if dataset.endswith((".hdf5", ".h5")):
+        return load_hdf5(dataset, task)
+    if dataset.endswith(".npz"):
+        loaded = load_npz(dataset)
+        _check_dims(loaded, task, dataset)
+        return loaded
+    if dataset in MIXTURES:
+        names, fraction = MIXTURES[dataset]
+        parts = [build(task, name, episodes, seed).first_episodes(fraction) for name in names]
+        return concatenate(parts, {"task": task, "mixture": dataset, "fraction": fraction})
+    if dataset in QUALITIES:
+        return build(task, dataset, episodes, seed)
+    raise ValueError(f"unknown dataset {dataset!r}: use a quality {QUALITIES}, a mixture {tuple(MIXTURES)}, "
+                     f"or a path to a .npz or .hdf5 file")
+
+
+def _check_dims(dataset: Dataset, task: str, source: str):
+    env = _sizes(task)
+    expected = {"state": (env.state_dim,), "obs": (env.n_agents, env.obs_dim), "action": (env.n_agents, env.act_dim)}
+    for name, shape in expected.items():
+        got = getattr(dataset, name).shape[1:]
+        if got != shape and not (name == "obs" and dataset.info.get("obs_transform") == "omiga"):
+            raise ValueError(f"{source}: {name} has per-row shape {got} but task {task!r} needs {shape}; "
+                             f"is it a dataset of another task?")
+
+
+def _sizes(task: str):
+    env = envs.make(task, 1)
+    env.close()
+    return env
+
+
+# ---------------------------------------------------------------------------------------------------
+# published formats
+
+
+def omiga_obs(state: np.ndarray, n_agents: int) -> np.ndarray:
+    """OMIGA's fully observable observation: concat(state, one_hot(i)) z-scored by its own mean and std."""
+    ids = np.broadcast_to(np.eye(n_agents, dtype=np.float32), state.shape[:-1] + (n_agents, n_agents))
+    x = np.concatenate([np.broadcast_to(state[..., None, :], ids.shape[:-1] + state.shape[-1:]), ids], -1)
+    return (x - x.mean(-1, keepdims=True)) / (x.std(-1, keepdims=True) + 1e-8)
+
+
+def load_hdf5(path: str, task: str) -> Dataset:
+    """Official OMIGA (consecutive rows, `d` ends episodes) or B3C (one row per episode) HDF5 files."""
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        missing = [k for k in ("s", "o", "a", "r", "d") if k not in f]
+        if missing:
+            raise ValueError(f"{path}: missing keys {missing}; OMIGA and B3C files hold s, o, a, r, d")
+        s, o, a, r, d = (np.asarray(f[k], np.float32) for k in ("s", "o", "a", "r", "d"))
+    env = _sizes(task)
+    if o.ndim == 4:  # B3C: one row per episode, (D, T, ...); its step with d = 1 ends it and is terminal
+        if s.ndim == 4:
+            s = s[:, :, 0]
+        d = d.reshape(d.shape[0], -1)
+        ends_per_episode = d.sum(1)
+        if not (ends_per_episode == 1).all():
+            bad = int(np.flatnonzero(ends_per_episode != 1)[0])
+            raise ValueError(f"{path}: episode {bad} has {ends_per_episode[bad]:.0f} steps with d=1; a B3C file has exactly one")
+        keep = (np.cumsum(d, 1) - d == 0).reshape(-1)  # steps up to and including the end; the rest is padding
+        s, o, a, r, d = (x.reshape((-1,) + x.shape[2:])[keep] for x in (s, o, a, r.reshape(d.shape + (-1,)), d))
+        fmt = "b3c"
+    else:
+        fmt = "omiga"
+    if s.ndim == 3:  # OMIGA stores the state per agent: (T, N, S)
+        s = s[:, 0]
+    r, d = r.reshape(-1), d.reshape(-1)
+    for name, x, shape in (("o", o, (env.n_agents,)), ("a", a, (env.n_agents, env.act_dim)), ("s", s, (env.state_dim,))):
+        if x.shape[1:1 + len(shape)] != shape or len(x) != len(r):
+            raise ValueError(f"{path}: key {name!r} has shape {x.shape}, expected ({len(r)}, {', '.join(map(str, shape))}"
+                             f"{', ...' if name == 'o' else ''}) for task {task!r}; is it a file of another task?")
+    info = {"task": task, "source": os.path.basename(path), "format": fmt}
+    if fmt == "omiga" and o.shape[-1] == env.state_dim + env.n_agents:
+        info["obs_transform"] = "omiga"  # evaluation must feed omiga_obs(state) to the policy
+    elif o.shape[-1] != env.obs_dim:
+        raise ValueError(f"{path}: observations have {o.shape[-1]} values per agent; task {task!r} has {env.obs_dim}"
+                         + (f" (or {env.state_dim + env.n_agents} in OMIGA's convention)" if fmt == "omiga" else ""))
+    done = d.astype(bool)
+    return Dataset(state=s, obs=o, action=a, reward=r, terminated=done, truncated=np.zeros_like(done),
+                   last=np.zeros_like(done), info=info)
+
+
+# ---------------------------------------------------------------------------------------------------
+# sampling
+
+
+class ReplayBuffer:
+    """A dataset on the training device, sampled uniformly in batches of transitions.
+
+    All fields of a row sit side by side in one (R, F) tensor, so a batch is two gathers (the rows and
+    the rows after them) and every field is a view of those."""
+
+    def __init__(self, dataset: Dataset, device: torch.device | str = "cpu", seed: int = 0):
+        self.device = torch.device(device)
+        R = len(dataset.reward)
+        fields = {"state": dataset.state, "obs": dataset.obs, "action": dataset.action,
+                  "reward": dataset.reward, "done": dataset.terminated}
+        self.shapes = {name: x.shape[1:] for name, x in fields.items()}
+        columns = [torch.as_tensor(np.asarray(x, np.float32).reshape(R, -1)) for x in fields.values()]
+        self.rows = torch.cat(columns, 1).to(self.device)  # (R, F)
+        self.slices, start = {}, 0
+        for name, column in zip(fields, columns):
+            self.slices[name] = slice(start, start + column.shape[1])
+            start += column.shape[1]
+        self.transitions = torch.as_tensor(dataset.transitions).to(self.device)
+        self.generator = torch.Generator(self.device).manual_seed(seed)
+        returns = dataset.episode_returns()
+        self.return_mean, self.return_max = float(returns.mean()), float(returns.max())
+
+    def _fields(self, rows: torch.Tensor, names) -> dict[str, torch.Tensor]:
+        B = rows.shape[0]
+        return {name: rows[:, self.slices[name]].view((B,) + self.shapes[name]) for name in names}
+
+    def sample(self, batch_size: int) -> dict[str, torch.Tensor]:
+        pick = torch.randint(len(self.transitions), (batch_size,), device=self.device, generator=self.generator)
+        row = self.transitions[pick]
+        batch = self._fields(self.rows[row], ("state", "obs", "action", "reward", "done"))
+        following = self._fields(self.rows[row + 1], ("state", "obs"))
+        return batch | {"next_state": following["state"], "next_obs": following["obs"]}
+
+
+# ---------------------------------------------------------------------------------------------------
+# dataset card
+
+
+def card(dataset: Dataset) -> dict:
+    returns = dataset.episode_returns()
+    return {"episodes": len(returns), "transitions": len(dataset.transitions),
+            "return_mean": float(returns.mean()), "return_std": float(returns.std()),
+            "return_min": float(returns.min()), "return_max": float(returns.max()),
+            "cv": float(returns.std() / abs(returns.mean())) if returns.mean() != 0 else float("nan")}
+
+
+if __name__ == "__main__":
+    import tyro
+
+    @dataclass
+    class Args:
+        """Build (the first time) and describe an offline dataset."""
+
+        task: str = "hc-k1"
+        """task name of envs.py"""
+        dataset: str = "e-m2"
+        """quality (e, m, mr, m1, m2), mixture (me, e-m1, e-m2, m1-m2, e-m) or a .npz / .hdf5 file"""
+        episodes: int | None = None
+        """episodes per base quality (default 1000; predator-prey 20000)"""
+        seed: int = 0
+        """rollout seed"""
+        histogram: str | None = None
+        """write a PNG histogram of the episode returns to this path"""
+
+    args = tyro.cli(Args)
+    data = load(args.task, args.dataset, args.episodes, args.seed)
+    stats = card(data)
+    print(f"{args.task} {args.dataset}: {stats['episodes']} episodes, {stats['transitions']:,} transitions, "
+          f"return {stats['return_mean']:.1f} +- {stats['return_std']:.1f} "
+          f"(min {stats['return_min']:.1f}, max {stats['return_max']:.1f}), CV {stats['cv']:.3f}")
+    if args.histogram:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        ax.hist(data.episode_returns(), bins=50)
+        ax.set(xlabel="episode return", ylabel="episodes", title=f"{args.task} {args.dataset}")
+        fig.tight_layout()
+        fig.savefig(args.histogram, dpi=100)
+        print(f"histogram -> {args.histogram}")
