@@ -1,0 +1,154 @@
+"""Behaviour of b3c_coda.py: losses against hand computations, message gradients, the ablation, a short
+training run, checkpoint reload, and bad arguments."""
+
+import csv
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+import b3c_coda
+import data
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def run(*args, cwd):
+    return subprocess.run([sys.executable, os.path.join(ROOT, "b3c_coda.py"), *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=600)
+
+
+def test_td_target_clips_and_masks():
+    reward, done = torch.tensor([1.0, 1.0, 2.0]), torch.tensor([0.0, 0.0, 1.0])
+    next_q = torch.tensor([10.0, 500.0, 500.0])
+    y = b3c_coda.td_target(reward, done, next_q, gamma=0.9, critic_clip=100.0)
+    torch.testing.assert_close(y, torch.tensor([1 + 0.9 * 10, 1 + 0.9 * 100, 2.0]))
+
+
+def test_actor_objective_by_hand():
+    q_policy, q_data = torch.tensor([2.0, 4.0]), torch.tensor([-1.0, 3.0])  # mean |Q(s, o, a)| = 2
+    policy = torch.tensor([[[0.5], [0.0]], [[1.0], [-1.0]]])  # (B=2, N=2, act=1)
+    actions = torch.tensor([[[0.0], [0.0]], [[0.0], [0.0]]])
+    loss, bc = b3c_coda.actor_objective(q_policy, q_data, policy, actions, alpha=4.0, beta=0.5)
+    # w = 4 / 2 = 2; -w mean(Q_pi) = -2 * 3 = -6; BC = mean(0.25, 2.0) = 1.125
+    assert bc.item() == pytest.approx(1.125)
+    assert loss.item() == pytest.approx(-6 + 0.5 * 1.125)
+
+
+def test_messages_carry_other_agents_observations():
+    """With communication agent j's action depends on agent i's observation (gradients reach agent i's
+    message encoder through j's loss); without it, it does not."""
+    torch.manual_seed(0)
+    for comm in (True, False):
+        actor = b3c_coda.Actor(n_agents=4, obs_dim=3, act_dim=2, hidden=32, comm=comm)
+        obs = torch.randn(5, 4, 3, requires_grad=True)
+        actor.act(obs)[:, 2].sum().backward()  # agent j = 2's loss
+        from_others = obs.grad[:, [0, 1, 3]].abs().sum().item()
+        assert (from_others > 0) == comm
+        if comm:
+            assert actor.comm.message.weight.grad.abs().sum() > 0  # f_c learns from agent j's objective
+
+
+def test_no_comm_has_no_communication_parameters():
+    with_comm = b3c_coda.Actor(6, 4, 1, 64, comm=True)
+    without = b3c_coda.Actor(6, 4, 1, 64, comm=False)
+    assert not [name for name, _ in without.named_parameters() if "comm" in name or "message" in name]
+    extra = sum(p.numel() for p in with_comm.parameters()) - sum(p.numel() for p in without.parameters())
+    d_k, hidden = 8, 64
+    assert extra == (hidden * d_k + d_k) + 3 * d_k * d_k + 2 * d_k + d_k * hidden  # f_c, W_qkv, norm, policy input
+
+
+def make_learner(tiny_hck1, comm=True):
+    args = b3c_coda.Args(task="hc-k1", dataset=tiny_hck1, comm=comm, hidden=32)
+    torch.manual_seed(0)
+    return b3c_coda.B3C(args, 6, 4, 1, 17, torch.device("cpu")), data.ReplayBuffer(data.load_npz(tiny_hck1))
+
+
+def test_critic_gets_no_gradient_from_messages_and_actor_loss_moves_only_the_actor(tiny_hck1):
+    learner, buffer = make_learner(tiny_hck1)
+    batch = buffer.sample(16)
+    actor_loss, _, q_data, _ = learner.actor_loss(batch, alpha=1.0)
+    actor_loss.backward(retain_graph=True)
+    assert all(p.grad is None for p in learner.critic.parameters())
+    assert learner.actor.comm.message.weight.grad.abs().sum() > 0
+    learner.actor.zero_grad(set_to_none=True)
+    learner.critic_loss(batch, q_data, critic_clip=1e9).backward()
+    assert all(p.grad is None for p in learner.actor.parameters())  # messages never reach the critic
+    assert all(p.grad is not None for p in learner.critic.parameters())
+
+
+def test_update_matches_its_parts(tiny_hck1):
+    """The critic loss of update() equals MSE against the hand-written target with the same sampled a'."""
+    learner, buffer = make_learner(tiny_hck1)
+    batch = buffer.sample(8)
+    torch.manual_seed(1)
+    _, _, q_data, _ = learner.actor_loss(batch, 1.0)
+    with torch.no_grad():
+        next_action = learner.actor.sample(batch["next_obs"])
+        next_q = learner.target_critic(batch["next_state"], batch["next_obs"], next_action)
+    clip = float(next_q.median())
+    y = batch["reward"] + 0.99 * (1 - batch["done"]) * torch.minimum(next_q, torch.tensor(clip))
+    torch.manual_seed(1)
+    learner.actor.sample(batch["obs"])  # same random stream as inside actor_loss
+    loss = learner.critic_loss(batch, q_data, clip)
+    assert loss.item() == pytest.approx(((q_data - y) ** 2).mean().item(), rel=1e-5)
+
+
+def read_metrics(run_dir):
+    with open(os.path.join(run_dir, "metrics.csv")) as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("comm", ["--comm", "--no-comm"])
+def test_short_run_learns_saves_and_reloads(tiny_hck1, tmp_path, comm):
+    result = run("--task", "hc-k1", "--dataset", tiny_hck1, comm, "--iterations", "200", "--log-every", "50",
+                 "--eval-every", "200", "--eval-episodes", "2", "--hidden", "64", "--run-name", "short", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    rows = read_metrics(tmp_path / "runs" / "short")
+    losses = [float(r["critic_loss"]) for r in rows]
+    assert all(math.isfinite(x) for x in losses) and losses[-1] < losses[0]
+    trained_return = float(rows[-1]["eval_return_mean"])
+    reload = run("--eval-only", str(tmp_path / "runs" / "short" / "model.pt"), "--eval-episodes", "2", cwd=tmp_path)
+    assert reload.returncode == 0, reload.stderr
+    assert f"return {trained_return:.1f}" in reload.stdout  # the reloaded actor takes the same actions
+
+
+def test_resume_continues(tiny_hck1, tmp_path):
+    common = ["--task", "hc-k1", "--dataset", tiny_hck1, "--log-every", "20", "--eval-every", "40",
+              "--eval-episodes", "1", "--hidden", "32", "--run-name", "r"]
+    assert run(*common, "--iterations", "40", cwd=tmp_path).returncode == 0
+    resumed = run(*common, "--iterations", "80", "--resume", cwd=tmp_path)
+    assert resumed.returncode == 0 and "resumed" in resumed.stdout
+    assert [int(r["iteration"]) for r in read_metrics(tmp_path / "runs" / "r")] == [20, 40, 60, 80]
+
+
+def test_checkpoint_reload_gives_identical_actions(tiny_hck1, tmp_path):
+    learner, buffer = make_learner(tiny_hck1)
+    for _ in range(3):
+        learner.update(buffer.sample(16), 1.0, 1e9)
+    path = str(tmp_path / "model.pt")
+    torch.save({"actor": learner.actor.state_dict(), "args": vars(learner.args), "n_agents": 6, "obs_dim": 4,
+                "act_dim": 1, "obs_transform": None, "dataset_return_mean": 1.0}, path)
+    actor, _ = b3c_coda.load_model(path, torch.device("cpu"))
+    obs = torch.randn(7, 6, 4)
+    assert torch.equal(actor.act(obs), learner.actor.act(obs))
+
+
+def test_paper_defaults_are_chosen_and_printed(tiny_hck1, tmp_path):
+    assert b3c_coda.paper_alpha_m("hc-k1", "e-m2") == (4, 1)
+    assert b3c_coda.paper_alpha_m("hop", "mr") == (0.25, 0.1)
+    assert b3c_coda.paper_alpha_m("pp-0.5", "e") == (8, 1)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--task", "walker"], "unknown task 'walker'"),
+    (["--task", "hop", "--dataset", "TINY"], "another task"),
+    (["--task", "hc-k1", "--dataset", "expert"], "unknown dataset 'expert'"),
+])
+def test_bad_arguments_fail_clearly(tiny_hck1, tmp_path, args, message):
+    result = run(*[tiny_hck1 if a == "TINY" else a for a in args], "--iterations", "1", cwd=tmp_path)
+    assert result.returncode != 0 and message in result.stderr

@@ -1,0 +1,155 @@
+"""Behaviour of data.py: rollouts, layout, determinism, mixtures, cache, published formats, sampling."""
+
+import os
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+import data
+
+
+def test_rollout_layout_and_next_observation(policy_dir):
+    d = data.rollout("hop", [os.path.join(policy_dir, "hop", "e.pt")], episodes=6, seed=0, num_envs=3, progress=False)
+    assert d.last.sum() == 6 and len(d.episode_returns()) == 6
+    assert d.terminated.sum() + d.truncated.sum() == 6  # an untrained hopper falls: terminated, not truncated
+    assert d.terminated.any() and not (d.terminated & d.truncated).any()
+    ends = np.flatnonzero(d.terminated | d.truncated)
+    assert d.last[ends + 1].all()  # a final row follows every episode's last step
+    np.testing.assert_array_equal(d.action[d.last], 0)
+    assert not d.last[d.transitions].any()
+    env_obs = data.envs.make("hop", 1).observe(d.state)
+    np.testing.assert_array_equal(env_obs, d.obs)  # observations are the task's views of the states
+    returns = [d.reward[s][~d.last[s]].sum() for s in d.episodes()]
+    np.testing.assert_allclose(d.episode_returns(), returns, rtol=1e-5)
+
+
+def test_same_seed_same_bytes(policy_dir):
+    paths = [os.path.join(policy_dir, "pp-0.5", "e.pt")]
+    a, b, c = (data.rollout("pp-0.5", paths, episodes=8, seed=s, progress=False) for s in (1, 1, 2))
+    for name in data.FIELDS:
+        assert getattr(a, name).tobytes() == getattr(b, name).tobytes()
+    assert a.state.tobytes() != c.state.tobytes()
+
+
+def test_medium_replay_rolls_out_the_series(cached):
+    d = data.load("hop", "mr", episodes=6)
+    assert d.info["policies"] == ["step_0.pt", "step_1.pt", "step_2.pt"] and len(d.episode_returns()) == 6
+
+
+def test_mixtures_take_first_halves_or_whole(cached):
+    e, m2 = data.load("hc-k1", "e", episodes=4), data.load("hc-k1", "m2", episodes=4)
+    mixed = data.load("hc-k1", "e-m2", episodes=4)
+    np.testing.assert_array_equal(mixed.episode_returns(), np.concatenate([e.episode_returns()[:2], m2.episode_returns()[:2]]))
+    me = data.load("hop", "me", episodes=4)  # OMIGA's medium-expert: both whole
+    assert len(me.episode_returns()) == 8
+
+
+def test_cache_is_reused_and_a_damaged_file_rebuilt(cached, capsys):
+    first = data.load("pp-0.5", "e", episodes=6)
+    files = list(cached.iterdir())
+    assert len(files) == 1 and not any(f.name.endswith(".tmp") for f in files)
+    with open(files[0], "r+b") as f:  # cut the file short
+        f.truncate(os.path.getsize(files[0]) // 2)
+    again = data.load("pp-0.5", "e", episodes=6)
+    assert "damaged" in capsys.readouterr().err
+    np.testing.assert_array_equal(first.obs, again.obs)
+    data.load_npz(str(files[0]))  # rebuilt whole
+
+
+def test_bad_names_and_missing_policies(cached):
+    with pytest.raises(ValueError, match="unknown dataset 'expert'.*e-m2"):
+        data.load("hc-k1", "expert")
+    with pytest.raises(ValueError, match="unknown task"):
+        data.load("cheetah", "e")
+    with pytest.raises(FileNotFoundError, match="no behaviour policy for 'hc-k0'.*mappo.py"):
+        data.load("hc-k0", "e")
+
+
+def test_npz_of_another_task_is_refused(tiny_hck1):
+    with pytest.raises(ValueError, match="another task"):
+        data.load("hop", tiny_hck1)
+
+
+def test_npz_missing_key(tmp_path):
+    path = str(tmp_path / "bad.npz")
+    np.savez(path, state=np.zeros((3, 17)))
+    with pytest.raises(ValueError, match="lacks the keys"):
+        data.load_npz(path)
+
+
+def test_card(tiny_hck1):
+    d = data.load_npz(tiny_hck1)
+    card = data.card(d)
+    returns = d.episode_returns()
+    assert card["episodes"] == 4 and card["transitions"] == 4000
+    assert card["return_mean"] == pytest.approx(returns.mean()) and card["return_max"] == pytest.approx(returns.max())
+    assert card["cv"] == pytest.approx(returns.std() / abs(returns.mean()))
+
+
+def test_replay_buffer_batches(tiny_hck1):
+    d = data.load_npz(tiny_hck1)
+    buffer = data.ReplayBuffer(d, "cpu", seed=0)
+    batch = buffer.sample(256)
+    assert batch["obs"].shape == (256, 6, 4) and batch["next_state"].shape == (256, 17)
+    assert batch["action"].shape == (256, 6, 1) and batch["reward"].shape == (256,)
+    row = buffer.transitions[torch.randint(len(buffer.transitions), (256,), generator=torch.Generator().manual_seed(0))]
+    np.testing.assert_array_equal(batch["obs"].numpy(), d.obs[row.numpy()])
+    np.testing.assert_array_equal(batch["next_obs"].numpy(), d.obs[row.numpy() + 1])
+    np.testing.assert_array_equal(batch["done"].numpy(), d.terminated[row.numpy()])
+    assert buffer.return_max == pytest.approx(d.episode_returns().max())
+
+
+def write_omiga(path, T=30, n_agents=6, state_dim=17, obs_dim=23, act_dim=1, drop=None, obs_width=None):
+    rng = np.random.default_rng(0)
+    fields = {"s": rng.normal(size=(T, n_agents, state_dim)), "o": rng.normal(size=(T, n_agents, obs_width or obs_dim)),
+              "a": rng.uniform(-1, 1, (T, n_agents, act_dim)), "r": rng.normal(size=(T, 1)), "d": np.zeros((T, 1))}
+    fields["d"][[9, 29]] = 1
+    with h5py.File(path, "w") as f:
+        for k, v in fields.items():
+            if k != drop:
+                f[k] = v
+    return fields
+
+
+def test_omiga_hdf5(tmp_path):
+    path = str(tmp_path / "HalfCheetah-v2-6x1-expert.hdf5")
+    fields = write_omiga(path)
+    d = data.load("hc", path)
+    assert d.info["obs_transform"] == "omiga" and d.obs.shape == (30, 6, 23) and d.state.shape == (30, 17)
+    np.testing.assert_allclose(d.episode_returns(), [fields["r"][:10].sum(), fields["r"][10:].sum()], rtol=1e-5)
+    assert list(d.transitions) == list(range(29))  # next observation is the next row, as OMIGA reads it
+
+
+def test_omiga_observation_transform():
+    state = np.random.default_rng(0).normal(size=(5, 17)).astype(np.float32)
+    obs = data.omiga_obs(state, 6)
+    assert obs.shape == (5, 6, 23)
+    x = np.concatenate([state[0], np.eye(6)[2]])
+    np.testing.assert_allclose(obs[0, 2], (x - x.mean()) / x.std(), rtol=1e-5, atol=1e-6)
+
+
+def test_b3c_hdf5(tmp_path):
+    path = str(tmp_path / "HalfCheetah-6x1-obsk1-expert.hdf5")
+    D, T, rng = 3, 5, np.random.default_rng(0)
+    d = np.zeros((D, T, 1))
+    d[:, -1] = 1
+    with h5py.File(path, "w") as f:
+        f["s"], f["o"] = rng.normal(size=(D, T, 17)), rng.normal(size=(D, T, 6, 4))
+        f["a"], f["r"], f["d"] = rng.uniform(-1, 1, (D, T, 6, 1)), rng.normal(size=(D, T, 1)), d
+    loaded = data.load("hc-k1", path)
+    assert loaded.obs.shape == (15, 6, 4) and loaded.terminated.sum() == 3 and loaded.terminated[4]
+    assert len(loaded.episode_returns()) == 3
+
+
+@pytest.mark.parametrize("problem, match", [
+    (dict(drop="d"), r"missing keys \['d'\]"),
+    (dict(n_agents=3), "another task"),
+    (dict(obs_width=19), "19 values per agent"),
+])
+def test_bad_hdf5_files(tmp_path, problem, match):
+    path = str(tmp_path / "bad.hdf5")
+    write_omiga(path, **problem)
+    with pytest.raises(ValueError, match=match):
+        data.load("hc", path)

@@ -1,0 +1,57 @@
+"""The behaviour-policy trainer: a short run, --resume, and the shipped policies."""
+
+import csv
+import glob
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+import data
+import envs
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def train(cwd, *args):
+    common = ["--task", "pp-0.5", "--num-envs", "2", "--num-steps", "32", "--eval-every", "64",
+              "--eval-episodes", "1", "--update-epochs", "2", "--run-name", "t"]
+    return subprocess.run([sys.executable, os.path.join(ROOT, "mappo.py"), *common, *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_short_run_then_resume(tmp_path):
+    first = train(tmp_path, "--total-steps", "128")
+    assert first.returncode == 0, first.stderr
+    run_dir = tmp_path / "runs" / "t"
+    assert sorted(os.listdir(run_dir / "policies")) == ["step_000000064.pt", "step_000000128.pt"]
+    resumed = train(tmp_path, "--total-steps", "256", "--resume")
+    assert resumed.returncode == 0 and "resumed" in resumed.stdout, resumed.stderr
+    with open(run_dir / "progress.csv") as f:
+        steps = [int(row["step"]) for row in csv.DictReader(f)]
+    assert steps == [64, 128, 192, 256]  # continued where it stopped, no step repeated
+    actor, snapshot = data.load_policy(str(run_dir / "policies" / "step_000000256.pt"))
+    assert snapshot["task"] == "pp-0.5" and snapshot["step"] == 256
+
+
+def test_resume_without_checkpoint_fails_clearly(tmp_path):
+    result = train(tmp_path, "--total-steps", "64", "--resume")
+    assert result.returncode != 0 and "no checkpoint" in result.stderr
+
+
+SHIPPED = sorted(glob.glob(os.path.join(ROOT, "policies", "*", "*.pt")) + glob.glob(os.path.join(ROOT, "policies", "*", "mr", "*.pt")))
+
+
+@pytest.mark.skipif(not SHIPPED, reason="no shipped policies")
+@pytest.mark.parametrize("path", SHIPPED, ids=[os.path.relpath(p, ROOT) for p in SHIPPED])
+def test_shipped_policy_acts(path):
+    actor, snapshot = data.load_policy(path)
+    env = envs.make(snapshot["task"], 3, seed=0)
+    obs, _ = env.reset()
+    with torch.no_grad():
+        mean, std = actor(torch.from_numpy(obs))
+    assert mean.shape == (3, env.n_agents, env.act_dim) and torch.isfinite(mean).all() and (std > 0).all()
+    env.step(np.clip(mean.numpy(), -1, 1))
