@@ -231,8 +231,10 @@ def evaluate(actor, task, episodes, seed, device, obs_transform=None, bf16=False
 class B3C:
     """The networks, optimisers and one training iteration of FACMAC+B3C(+CODA)."""
 
-    def __init__(self, args: Args, n_agents, obs_dim, act_dim, state_dim, device):
-        self.args, self.device = args, device
+    metrics = ("critic_loss", "actor_loss", "bc_loss", "q_data", "q_policy")
+
+    def __init__(self, args: Args, n_agents, obs_dim, act_dim, state_dim, device, alpha: float, critic_clip: float):
+        self.args, self.device, self.alpha, self.critic_clip = args, device, alpha, critic_clip
         self.actor = Actor(n_agents, obs_dim, act_dim, args.hidden, args.comm, args.message_dim, args.heads).to(device)
         self.critic = Critic(n_agents, obs_dim, act_dim, state_dim, args.hidden, args.mixer_embed).to(device)
         self.target_critic = Critic(n_agents, obs_dim, act_dim, state_dim, args.hidden, args.mixer_embed).to(device)
@@ -262,14 +264,14 @@ class B3C:
             next_q = self.target_critic(batch["next_state"], batch["next_obs"], next_action).float()
         return F.mse_loss(q_data, td_target(batch["reward"], batch["done"], next_q, self.args.gamma, critic_clip))
 
-    def update(self, batch, alpha, critic_clip):
+    def update(self, batch):
         """One iteration: actor then critic, as the official code. Returns detached metrics."""
-        actor_loss, bc, q_data, q_policy = self.actor_loss(batch, alpha)
+        actor_loss, bc, q_data, q_policy = self.actor_loss(batch, self.alpha)
         self.actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
         nn.utils.clip_grad_norm_(self.actor.parameters(), self.args.grad_clip, foreach=True)
         self.actor_optimizer.step()
-        critic_loss = self.critic_loss(batch, q_data, critic_clip)  # the critic is unchanged so far
+        critic_loss = self.critic_loss(batch, q_data, self.critic_clip)  # the critic is unchanged so far
         self.critic_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()
         nn.utils.clip_grad_norm_(self.critic.parameters(), self.args.grad_clip, foreach=True)
@@ -310,15 +312,15 @@ def load_model(path: str, device: torch.device):
     return actor.to(device).eval(), saved
 
 
-def benchmark(args: Args, learner: B3C, buffer: data.ReplayBuffer, alpha, critic_clip, iterations=300):
+def benchmark(args: Args, learner, buffer: data.ReplayBuffer, iterations=300):
     for _ in range(30):  # warm-up
-        learner.update(buffer.sample(args.batch_size), alpha, critic_clip)
+        learner.update(buffer.sample(args.batch_size))
     if learner.device.type == "cuda":
         torch.cuda.synchronize()
     start = time.perf_counter()
     for _ in range(iterations):
-        metrics = learner.update(buffer.sample(args.batch_size), alpha, critic_clip)
-    metrics["critic_loss"].item()  # waits for the device
+        metrics = learner.update(buffer.sample(args.batch_size))
+    next(iter(metrics.values())).item()  # waits for the device
     seconds = time.perf_counter() - start
     print(f"benchmark {args.task} comm={args.comm} bf16={args.bf16} device={learner.device} "
           f"threads={torch.get_num_threads()}: {iterations / seconds:.1f} iterations/s")
@@ -344,26 +346,24 @@ if __name__ == "__main__":
     env_sizes = envs.make(args.task, 1)
     N, obs_dim, act_dim, state_dim = env_sizes.n_agents, env_sizes.obs_dim, env_sizes.act_dim, env_sizes.state_dim
     episodes = args.eval_episodes or (100 if args.task.startswith("pp-") else 32)
-
     dataset = data.load(args.task, args.dataset, args.dataset_episodes)
     obs_transform = dataset.info.get("obs_transform")
     obs_dim = dataset.obs.shape[-1]  # OMIGA's published convention differs from the environment's
     buffer = data.ReplayBuffer(dataset, device, seed=args.seed)
     del dataset
+    print(f"dataset {args.task} {args.dataset}: {len(buffer.transitions):,} transitions, "
+          f"return mean {buffer.return_mean:.1f}, max {buffer.return_max:.1f}")
     chosen = paper_alpha_m(args.task, args.dataset)
     alpha = args.alpha if args.alpha is not None else (chosen[0] if chosen else 1.0)
     clip_m = args.clip_m if args.clip_m is not None else (chosen[1] if chosen else 1.0)
-    critic_clip = clip_m * buffer.return_max  # R* of Eq. 3
-    source = "given" if args.alpha is not None else ("paper Table 2" if chosen else "default, not in Table 2")
-    print(f"alpha {alpha} ({source}), M {clip_m}, R* = {critic_clip:.1f}; dataset return mean {buffer.return_mean:.1f}, "
-          f"max {buffer.return_max:.1f}, {len(buffer.transitions):,} transitions")
+    source = "given" if args.alpha is not None else ("paper Table 2" if chosen else "default: not in Table 2")
+    print(f"alpha {alpha} ({source}), M {clip_m}, R* = M x max return = {clip_m * buffer.return_max:.1f}")
+    learner = B3C(args, N, obs_dim, act_dim, state_dim, device, alpha, critic_clip=clip_m * buffer.return_max)  # R*, Eq. 3
 
-    learner = B3C(args, N, obs_dim, act_dim, state_dim, device)
     if args.benchmark:
-        benchmark(args, learner, buffer, alpha, critic_clip)
+        benchmark(args, learner, buffer)
         raise SystemExit
-
-    run_name = args.run_name or f"{'b3c_coda' if args.comm else 'b3c'}__{args.task}__{os.path.basename(args.dataset)}__{args.seed}"
+    run_name = args.run_name or f"b3c{'_coda' if args.comm else ''}__{args.task}__{os.path.basename(args.dataset)}__{args.seed}"
     run_dir = os.path.join("runs", run_name)
     os.makedirs(run_dir, exist_ok=True)
     checkpoint_path, metrics_path = os.path.join(run_dir, "checkpoint.pt"), os.path.join(run_dir, "metrics.csv")
@@ -378,15 +378,15 @@ if __name__ == "__main__":
         start_iteration = checkpoint["iteration"]
         print(f"resumed {run_dir} at iteration {start_iteration}")
     else:
-        with open(os.path.join(run_dir, "args.txt"), "w") as f:
+        with open(os.path.join(run_dir, "args.md"), "w") as f:
             f.write("| argument | value |\n|---|---|\n" + "\n".join(f"| {k} | {v} |" for k, v in asdict(args).items()) + "\n")
         with open(metrics_path, "w", newline="") as f:
-            csv.writer(f).writerow(["iteration", "seconds", "critic_loss", "actor_loss", "bc_loss", "q_data", "q_policy",
-                                    "eval_return_mean", "eval_return_std", "normalized_score", "iterations_per_second"])
+            csv.writer(f).writerow(["iteration", "seconds", *learner.metrics, "eval_return_mean", "eval_return_std",
+                                    "normalized_score", "iterations_per_second"])
 
     start_time, window_start, window, totals = time.time(), time.time(), 0, {}
     for iteration in range(start_iteration + 1, args.iterations + 1):
-        metrics = learner.update(buffer.sample(args.batch_size), alpha, critic_clip)
+        metrics = learner.update(buffer.sample(args.batch_size))
         for k, v in metrics.items():
             totals[k] = totals.get(k, 0.0) + v  # stays on the device: no host sync per iteration
         window += 1
@@ -395,24 +395,21 @@ if __name__ == "__main__":
             continue
         means = {k: (v / window).item() for k, v in totals.items()}
         speed = window / (time.time() - window_start)
-        row = {"eval_return_mean": "", "eval_return_std": "", "normalized_score": ""}
-        print(f"iteration {iteration:>8,}  critic {means['critic_loss']:9.4f}  actor {means['actor_loss']:8.4f}  "
-              f"bc {means['bc_loss']:.4f}  Q {means['q_data']:8.2f}  {speed:6.1f} it/s", flush=True)
+        print(f"iteration {iteration:>8,}  " + "  ".join(f"{k} {v:.4g}" for k, v in means.items()) + f"  {speed:.1f} it/s",
+              flush=True)
+        row = ["", "", ""]
         if evaluating:
             mean, std = evaluate(learner.actor, args.task, episodes, 10_000 + args.seed, device, obs_transform, args.bf16)
-            row = {"eval_return_mean": mean, "eval_return_std": std, "normalized_score": mean / buffer.return_mean}
-            print(f"iteration {iteration:>8,}  eval return {mean:8.1f} +- {std:6.1f}  "
-                  f"normalised score {mean / buffer.return_mean:.3f}", flush=True)
+            row = [mean, std, mean / buffer.return_mean]  # normalised score: return / dataset mean return
+            print(f"iteration {iteration:>8,}  eval return {mean:.1f} +- {std:.1f}  normalised score {row[2]:.3f}",
+                  flush=True)
             if args.save_model:
                 save_atomic({"actor": learner.actor.state_dict(), "args": asdict(args), "n_agents": N, "obs_dim": obs_dim,
                              "act_dim": act_dim, "obs_transform": obs_transform, "dataset_return_mean": buffer.return_mean,
-                             "alpha": alpha, "critic_clip": critic_clip, "iteration": iteration},
-                            os.path.join(run_dir, "model.pt"))
+                             "iteration": iteration}, os.path.join(run_dir, "model.pt"))
             save_atomic({"learner": learner.state_dict(), "sampler_rng": buffer.generator.get_state(),
                          "torch_rng": torch.get_rng_state(), "iteration": iteration}, checkpoint_path)
         with open(metrics_path, "a", newline="") as f:
-            csv.writer(f).writerow([iteration, round(time.time() - start_time, 1), *(means[k] for k in
-                                    ("critic_loss", "actor_loss", "bc_loss", "q_data", "q_policy")),
-                                    row["eval_return_mean"], row["eval_return_std"], row["normalized_score"],
-                                    round(speed, 1)])
+            csv.writer(f).writerow([iteration, round(time.time() - start_time, 1), *(means[k] for k in learner.metrics),
+                                    *row, round(speed, 1)])
         totals, window, window_start = {}, 0, time.time()

@@ -65,7 +65,7 @@ def test_no_comm_has_no_communication_parameters():
 def make_learner(tiny_hck1, comm=True):
     args = b3c_coda.Args(task="hc-k1", dataset=tiny_hck1, comm=comm, hidden=32)
     torch.manual_seed(0)
-    return b3c_coda.B3C(args, 6, 4, 1, 17, torch.device("cpu")), data.ReplayBuffer(data.load_npz(tiny_hck1))
+    return b3c_coda.B3C(args, 6, 4, 1, 17, torch.device("cpu"), 1.0, 1e9), data.ReplayBuffer(data.load_npz(tiny_hck1))
 
 
 def test_critic_gets_no_gradient_from_messages_and_actor_loss_moves_only_the_actor(tiny_hck1):
@@ -129,7 +129,7 @@ def test_resume_continues(tiny_hck1, tmp_path):
 def test_checkpoint_reload_gives_identical_actions(tiny_hck1, tmp_path):
     learner, buffer = make_learner(tiny_hck1)
     for _ in range(3):
-        learner.update(buffer.sample(16), 1.0, 1e9)
+        learner.update(buffer.sample(16))
     path = str(tmp_path / "model.pt")
     torch.save({"actor": learner.actor.state_dict(), "args": vars(learner.args), "n_agents": 6, "obs_dim": 4,
                 "act_dim": 1, "obs_transform": None, "dataset_return_mean": 1.0}, path)

@@ -1,0 +1,397 @@
+"""OMIGA with CODA's attentional communication (Wang et al. 2023; CODA section 3.2), one file.
+
+    python omiga_coda.py --task hop --dataset mr             # OMIGA+CODA
+    python omiga_coda.py --task hop --dataset mr --no-comm   # OMIGA, everything else identical
+
+OMIGA turns a global value regularisation into local ones: per-agent Q_i and V_i, mixed by one
+state-conditioned mixer of positive weights and a bias, are learnt in-sample, and every agent's
+policy is fitted by advantage-weighted regression. With communication, every agent encodes its
+observation, sends a message d_k = 8 wide, and acts on its own encoding and the attention over all
+agents' messages. No messages exist in the data: the communication is trained only through the
+policy objective (Eq. 6). Q, V and the mixer never see messages.
+"""
+
+import csv
+import math
+import os
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import tyro
+
+import data
+import envs
+
+
+@dataclass
+class Args:
+    task: str = "hop"
+    """task name of envs.py (hop, ant, hc, hc-k0, hc-k1, sw-k0, pp-0.5, ...)"""
+    dataset: str = "mr"
+    """quality (e, m, mr, m1, m2), mixture (me, e-m1, e-m2, m1-m2, e-m) or a .npz / .hdf5 file"""
+    comm: bool = True
+    """learn communication (CODA); --no-comm trains plain OMIGA"""
+    seed: int = 0
+    """seed of the network initialisation, the batch sampling and the evaluation environments"""
+    device: str = "auto"
+    """cpu, cuda, or auto (cuda when available)"""
+    bf16: bool = False
+    """run the networks under bfloat16 autocast (weights, optimiser and losses stay float32)"""
+    threads: int = 0
+    """torch CPU threads (0: torch's default, one per core)"""
+    run_name: str = ""
+    """folder under runs/ (default omiga_coda__<task>__<dataset>__<seed>, omiga__... with --no-comm)"""
+    save_model: bool = True
+    """write runs/<run>/model.pt (weights, args, dataset statistics) at every evaluation"""
+    resume: bool = False
+    """continue training from runs/<run>/checkpoint.pt"""
+    eval_only: str = ""
+    """path of a model.pt to load and evaluate, without training"""
+    benchmark: bool = False
+    """time the update alone (sampling + one training iteration) and exit"""
+
+    # Algorithm specific arguments
+    alpha: float = 10.0
+    """regularisation temperature of Eq. 1 / 6 (official OMIGA: 10)"""
+    iterations: int = 1_000_000
+    """training iterations (one policy, Q and V update each)"""
+    batch_size: int = 128
+    """transitions per iteration"""
+    learning_rate: float = 5e-4
+    """Adam learning rate of the policy, Q (with the mixer) and V"""
+    gamma: float = 0.99
+    """discount factor"""
+    tau: float = 0.005
+    """soft update rate of the target Q, V and mixer"""
+    grad_clip: float = 1.0
+    """gradient norm clip"""
+    hidden: int = 256
+    """width of the policy, Q and V layers"""
+    mixer_hidden: int = 64
+    """width of the mixer's hidden layer"""
+    message_dim: int = 8
+    """d_k, the width of every agent's message (paper appendix A)"""
+    heads: int = 1
+    """attention heads over the messages (Eq. 5 is one head of width d_k)"""
+    eval_every: int = 50_000
+    """iterations between evaluations"""
+    eval_episodes: int = 0
+    """evaluation episodes run in parallel (0: 32 for MaMuJoCo, 100 for predator-prey)"""
+    log_every: int = 1000
+    """iterations between progress lines and metric rows"""
+    dataset_episodes: int | None = None
+    """episodes per base quality when the dataset is built (default: data.default_episodes)"""
+
+
+class Communication(nn.Module):
+    """CODA's communication policy: messages c^i = f_c(e^i), self-attention over the N agents' messages
+    (Eq. 5), then a residual connection and layer norm. Agents are a tensor dimension."""
+
+    def __init__(self, encoding_dim: int, message_dim: int, heads: int):
+        super().__init__()
+        self.message = nn.Linear(encoding_dim, message_dim)  # f_c
+        self.query_key_value = nn.Linear(message_dim, 3 * message_dim, bias=False)  # W_q, W_k, W_v side by side
+        self.norm = nn.LayerNorm(message_dim)
+        self.heads = heads
+
+    def forward(self, encoding: torch.Tensor) -> torch.Tensor:  # (B, N, encoding_dim) -> (B, N, d_k)
+        c = self.message(encoding)  # (B, N, d_k) every agent's message
+        B, N, d_k = c.shape
+        q, k, v = self.query_key_value(c).view(B, N, 3, self.heads, d_k // self.heads).unbind(2)  # (B, N, H, d_k/H)
+        # Eq. 5: softmax(Q K^T / sqrt(d_k)) V over the agents. N is small, so broadcasting beats batched matmuls.
+        scores = (q[:, :, None] * k[:, None]).sum(-1) / math.sqrt(d_k // self.heads)  # (B, N_query, N_key, H)
+        received = (torch.softmax(scores, dim=2)[..., None] * v[:, None]).sum(2)  # (B, N, H, d_k/H)
+        return self.norm(c + received.reshape(B, N, d_k))  # residual connection and layer norm
+
+
+class Actor(nn.Module):
+    """Shared tanh-Gaussian policy. Agent i encodes (o^i, one_hot(i)) to e^i; the policy head acts on e^i,
+    and with communication on e^i and the attention output over all agents' messages."""
+
+    def __init__(self, n_agents, obs_dim, act_dim, hidden, comm: bool, message_dim=8, heads=1):
+        super().__init__()
+        self.register_buffer("agent_ids", torch.eye(n_agents))
+        self.encoder = nn.Sequential(nn.Linear(obs_dim + n_agents, hidden), nn.ReLU())  # f
+        self.comm = Communication(hidden, message_dim, heads) if comm else None
+        # the policy layer on [e^i, attention output]; its two blocks are separate so that the wide product
+        # keeps the hidden x hidden shape that BLAS is fastest at (no concatenation to hidden + d_k)
+        self.trunk = nn.Linear(hidden, hidden)
+        self.trunk_message = nn.Linear(message_dim, hidden, bias=False) if comm else None
+        self.mean_log_std = nn.Linear(hidden, 2 * act_dim)  # the mean and log-std heads side by side
+
+    def forward(self, obs):  # (B, N, obs_dim) -> mean, log_std of the pre-tanh Gaussian, (B, N, act_dim)
+        e = self.encoder(torch.cat([obs, self.agent_ids.expand(obs.shape[0], -1, -1)], -1))  # (B, N, hidden)
+        h = self.trunk(e)
+        if self.comm is not None:
+            h = h + self.trunk_message(self.comm(e))  # pi^i(a^i | o^i, m)
+        mean, log_std = self.mean_log_std(F.relu(h)).chunk(2, -1)
+        return mean, log_std.clamp(-5, 2)
+
+    def log_prob(self, obs, action):
+        """log pi(a | o, m) of data actions, summed over action dimensions: (B, N)."""
+        mean, log_std = self(obs)
+        eps = 1e-7  # official OMIGA: atanh of the action clamped inside (-1, 1)
+        pre_tanh = torch.atanh(action.clamp(-1 + eps, 1 - eps))
+        gaussian = -0.5 * ((pre_tanh - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
+        return (gaussian - torch.log(1 - action.clamp(-1 + eps, 1 - eps) ** 2 + eps)).sum(-1)  # tanh Jacobian
+
+    def act(self, obs):
+        """Deterministic action tanh(mean) (evaluation)."""
+        return torch.tanh(self(obs)[0])
+
+
+class AgentValues(nn.Module):
+    """Shared per-agent Q_i(o^i, a^i, id) and V_i(o^i, id), 256-256 ReLU each."""
+
+    def __init__(self, n_agents, obs_dim, act_dim, hidden):
+        super().__init__()
+        self.register_buffer("agent_ids", torch.eye(n_agents))
+        mlp = lambda in_dim: nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden),  # noqa: E731
+                                           nn.ReLU(), nn.Linear(hidden, 1))
+        self.q = mlp(obs_dim + act_dim + n_agents)
+        self.v = mlp(obs_dim + n_agents)
+
+    def agent_q(self, obs, action):  # (B, N, obs_dim), (B, N, act_dim) -> (B, N)
+        return self.q(torch.cat([obs, action, self.agent_ids.expand(obs.shape[0], -1, -1)], -1)).squeeze(-1)
+
+    def agent_v(self, obs):  # (B, N, obs_dim) -> (B, N)
+        return self.v(torch.cat([obs, self.agent_ids.expand(obs.shape[0], -1, -1)], -1)).squeeze(-1)
+
+
+class Mixer(nn.Module):
+    """One state-conditioned mixer for both decompositions: Q_tot = sum_i w_i Q_i + b, V_tot = sum_i w_i V_i + b,
+    with w_i = |.| > 0."""
+
+    def __init__(self, n_agents, state_dim, hidden):
+        super().__init__()
+        self.body = nn.Sequential(nn.Linear(state_dim, hidden), nn.ReLU())
+        self.weights = nn.Linear(hidden, n_agents)
+        self.bias = nn.Linear(hidden, 1)
+
+    def forward(self, state):  # (B, S) -> w (B, N) positive, b (B,)
+        h = self.body(state)
+        return self.weights(h).abs(), self.bias(h).squeeze(-1)
+
+
+def omiga_losses(q_tot, target_q, w_target, v, target_v_tot, log_prob, reward, done, alpha, gamma):
+    """OMIGA's three losses on a batch (Eq. 1, 2 and, with messages inside log_prob, Eq. 6).
+
+    q_tot: sum_i w_i Q_i + b (B,); target_q: Q'_i (B, N); w_target: w'(s) (B, N); v: V_i (B, N);
+    target_v_tot: sum_i w'_i V'_i(o'_i) + b' at the next state (B,); log_prob: log pi(a^i | o^i, m) (B, N).
+    """
+    q_loss = F.mse_loss(q_tot, reward + gamma * (1 - done) * target_v_tot)  # Eq. 1: in-sample Q target
+    z = ((w_target * target_q - w_target * v) / alpha).clamp(-10, 10)  # w'_i (Q'_i - V_i) / alpha
+    max_z = torch.clamp(z.max(), min=-1.0).detach()  # stabiliser: exp(z - max_z) cannot overflow
+    v_loss = (torch.exp(z - max_z) + torch.exp(-max_z) * w_target * v / alpha).mean()  # Eq. 2 scaled by exp(-max_z)
+    policy_loss = -(torch.exp(z).detach() * log_prob).mean()  # Eq. 6: advantage-weighted log-likelihood
+    return policy_loss, q_loss, v_loss
+
+
+def soft_update(target: nn.Module, source: nn.Module, tau: float):
+    with torch.no_grad():
+        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)  # t <- t + tau (s - t)
+
+
+def evaluate(actor, task, episodes, seed, device, obs_transform=None, bf16=False):
+    """Mean and std of the deterministic return over `episodes` episodes run in parallel; one forward
+    pass per step for all environments and agents, messages exchanged every step."""
+    env = envs.make(task, episodes, seed=seed)
+    obs, state = env.reset()
+    returns, done = np.zeros(episodes), np.zeros(episodes, bool)
+    while not done.all():
+        if obs_transform == "omiga":
+            obs = data.omiga_obs(state, env.n_agents)
+        with torch.no_grad(), torch.autocast(device.type, torch.bfloat16, enabled=bf16):
+            action = actor.act(torch.as_tensor(obs, device=device)).float().cpu().numpy()
+        obs, state, reward, terminated, truncated, _ = env.step(action)
+        returns += reward * ~done
+        done |= terminated | truncated
+    env.close()
+    return float(returns.mean()), float(returns.std())
+
+
+class OMIGA:
+    """The networks, optimisers and one training iteration of OMIGA(+CODA)."""
+
+    metrics = ("policy_loss", "q_loss", "v_loss")
+
+    def __init__(self, args: Args, n_agents, obs_dim, act_dim, state_dim, device):
+        self.args, self.device = args, device
+        self.actor = Actor(n_agents, obs_dim, act_dim, args.hidden, args.comm, args.message_dim, args.heads).to(device)
+        self.values = AgentValues(n_agents, obs_dim, act_dim, args.hidden).to(device)
+        self.mixer = Mixer(n_agents, state_dim, args.mixer_hidden).to(device)
+        self.target_values = AgentValues(n_agents, obs_dim, act_dim, args.hidden).to(device)
+        self.target_mixer = Mixer(n_agents, state_dim, args.mixer_hidden).to(device)
+        self.target_values.load_state_dict(self.values.state_dict())
+        self.target_mixer.load_state_dict(self.mixer.state_dict())
+        self.target_values.requires_grad_(False)
+        self.target_mixer.requires_grad_(False)
+        # fused: one kernel for all parameters (CPU and CUDA), the same update as the loop over tensors
+        adam = lambda params: torch.optim.Adam(params, lr=args.learning_rate, fused=True)  # noqa: E731
+        self.actor_optimizer = adam(self.actor.parameters())
+        self.q_optimizer = adam([*self.values.q.parameters(), *self.mixer.parameters()])
+        self.v_optimizer = adam(self.values.v.parameters())
+
+    def losses(self, batch):
+        with torch.autocast(self.device.type, torch.bfloat16, enabled=self.args.bf16):
+            with torch.no_grad():
+                w_target, _ = self.target_mixer(batch["state"])
+                target_q = self.target_values.agent_q(batch["obs"], batch["action"]).float()
+                next_w, next_b = self.target_mixer(batch["next_state"])
+                target_v_tot = (next_w * self.target_values.agent_v(batch["next_obs"])).sum(-1) + next_b
+            w, b = self.mixer(batch["state"])
+            q_tot = (w * self.values.agent_q(batch["obs"], batch["action"])).sum(-1) + b
+            v = self.values.agent_v(batch["obs"]).float()
+            log_prob = self.actor.log_prob(batch["obs"], batch["action"]).float()  # messages exchanged inside
+        return omiga_losses(q_tot.float(), target_q, w_target.float(), v, target_v_tot.float(), log_prob,
+                            batch["reward"], batch["done"], self.args.alpha, self.args.gamma)
+
+    def update(self, batch):
+        """One iteration of the policy, Q and V updates. The three losses reach disjoint parameters and none
+        depends on another's update, so one backward pass gives each its own gradients. Returns detached metrics."""
+        policy_loss, q_loss, v_loss = self.losses(batch)
+        optimizers = (self.actor_optimizer, self.q_optimizer, self.v_optimizer)
+        for optimizer in optimizers:
+            optimizer.zero_grad(set_to_none=True)
+        (policy_loss + q_loss + v_loss).backward()
+        for optimizer in optimizers:  # each network's gradient is clipped on its own, as with three backward passes
+            nn.utils.clip_grad_norm_(optimizer.param_groups[0]["params"], self.args.grad_clip, foreach=True)
+            optimizer.step()
+        soft_update(self.target_values, self.values, self.args.tau)
+        soft_update(self.target_mixer, self.mixer, self.args.tau)
+        return {"policy_loss": policy_loss.detach(), "q_loss": q_loss.detach(), "v_loss": v_loss.detach()}
+
+    def state_dict(self):
+        return {name: getattr(self, name).state_dict() for name in
+                ("actor", "values", "mixer", "target_values", "target_mixer", "actor_optimizer", "q_optimizer",
+                 "v_optimizer")}
+
+    def load_state_dict(self, state):
+        for name, value in state.items():
+            getattr(self, name).load_state_dict(value)
+
+
+def choose_device(name: str) -> torch.device:
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda: no CUDA device is available; use --device cpu")
+    return torch.device(name)
+
+
+def save_atomic(obj, path):
+    tmp = f"{path}.tmp"
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def load_model(path: str, device: torch.device):
+    """The actor of a model.pt and what evaluating it needs."""
+    saved = torch.load(path, map_location=device, weights_only=False)
+    a = Args(**saved["args"])
+    actor = Actor(saved["n_agents"], saved["obs_dim"], saved["act_dim"], a.hidden, a.comm, a.message_dim, a.heads)
+    actor.load_state_dict(saved["actor"])
+    return actor.to(device).eval(), saved
+
+
+def benchmark(args: Args, learner, buffer: data.ReplayBuffer, iterations=300):
+    for _ in range(30):  # warm-up
+        learner.update(buffer.sample(args.batch_size))
+    if learner.device.type == "cuda":
+        torch.cuda.synchronize()
+    start = time.perf_counter()
+    for _ in range(iterations):
+        metrics = learner.update(buffer.sample(args.batch_size))
+    next(iter(metrics.values())).item()  # waits for the device
+    seconds = time.perf_counter() - start
+    print(f"benchmark {args.task} comm={args.comm} bf16={args.bf16} device={learner.device} "
+          f"threads={torch.get_num_threads()}: {iterations / seconds:.1f} iterations/s")
+
+
+if __name__ == "__main__":
+    args = tyro.cli(Args)
+    device = choose_device(args.device)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    np.random.seed(args.seed)
+    if args.eval_only:  # the task and network come from the saved model
+        actor, saved = load_model(args.eval_only, device)
+        task = saved["args"]["task"]
+        episodes = args.eval_episodes or (100 if task.startswith("pp-") else 32)
+        mean, std = evaluate(actor, task, episodes, 10_000 + args.seed, device, saved["obs_transform"], args.bf16)
+        print(f"{args.eval_only} ({task}): return {mean:.1f} +- {std:.1f} over {episodes} episodes, "
+              f"normalised score {mean / saved['dataset_return_mean']:.3f}")
+        raise SystemExit
+
+    envs.parse_task(args.task)  # an unknown task fails before any work
+    env_sizes = envs.make(args.task, 1)
+    N, obs_dim, act_dim, state_dim = env_sizes.n_agents, env_sizes.obs_dim, env_sizes.act_dim, env_sizes.state_dim
+    episodes = args.eval_episodes or (100 if args.task.startswith("pp-") else 32)
+    dataset = data.load(args.task, args.dataset, args.dataset_episodes)
+    obs_transform = dataset.info.get("obs_transform")
+    obs_dim = dataset.obs.shape[-1]  # OMIGA's published convention differs from the environment's
+    buffer = data.ReplayBuffer(dataset, device, seed=args.seed)
+    del dataset
+    print(f"dataset {args.task} {args.dataset}: {len(buffer.transitions):,} transitions, "
+          f"return mean {buffer.return_mean:.1f}, max {buffer.return_max:.1f}")
+    print(f"alpha {args.alpha}")
+    learner = OMIGA(args, N, obs_dim, act_dim, state_dim, device)
+
+    if args.benchmark:
+        benchmark(args, learner, buffer)
+        raise SystemExit
+    run_name = args.run_name or f"omiga{'_coda' if args.comm else ''}__{args.task}__{os.path.basename(args.dataset)}__{args.seed}"
+    run_dir = os.path.join("runs", run_name)
+    os.makedirs(run_dir, exist_ok=True)
+    checkpoint_path, metrics_path = os.path.join(run_dir, "checkpoint.pt"), os.path.join(run_dir, "metrics.csv")
+    start_iteration = 0
+    if args.resume:
+        if not os.path.exists(checkpoint_path):
+            raise FileNotFoundError(f"--resume: no checkpoint at {checkpoint_path}; run once without --resume first")
+        checkpoint = torch.load(checkpoint_path, map_location=device, weights_only=False)
+        learner.load_state_dict(checkpoint["learner"])
+        buffer.generator.set_state(checkpoint["sampler_rng"].cpu())
+        torch.set_rng_state(checkpoint["torch_rng"].cpu())
+        start_iteration = checkpoint["iteration"]
+        print(f"resumed {run_dir} at iteration {start_iteration}")
+    else:
+        with open(os.path.join(run_dir, "args.md"), "w") as f:
+            f.write("| argument | value |\n|---|---|\n" + "\n".join(f"| {k} | {v} |" for k, v in asdict(args).items()) + "\n")
+        with open(metrics_path, "w", newline="") as f:
+            csv.writer(f).writerow(["iteration", "seconds", *learner.metrics, "eval_return_mean", "eval_return_std",
+                                    "normalized_score", "iterations_per_second"])
+
+    start_time, window_start, window, totals = time.time(), time.time(), 0, {}
+    for iteration in range(start_iteration + 1, args.iterations + 1):
+        metrics = learner.update(buffer.sample(args.batch_size))
+        for k, v in metrics.items():
+            totals[k] = totals.get(k, 0.0) + v  # stays on the device: no host sync per iteration
+        window += 1
+        evaluating = iteration % args.eval_every == 0 or iteration == args.iterations
+        if iteration % args.log_every and not evaluating:
+            continue
+        means = {k: (v / window).item() for k, v in totals.items()}
+        speed = window / (time.time() - window_start)
+        print(f"iteration {iteration:>8,}  " + "  ".join(f"{k} {v:.4g}" for k, v in means.items()) + f"  {speed:.1f} it/s",
+              flush=True)
+        row = ["", "", ""]
+        if evaluating:
+            mean, std = evaluate(learner.actor, args.task, episodes, 10_000 + args.seed, device, obs_transform, args.bf16)
+            row = [mean, std, mean / buffer.return_mean]  # normalised score: return / dataset mean return
+            print(f"iteration {iteration:>8,}  eval return {mean:.1f} +- {std:.1f}  normalised score {row[2]:.3f}",
+                  flush=True)
+            if args.save_model:
+                save_atomic({"actor": learner.actor.state_dict(), "args": asdict(args), "n_agents": N, "obs_dim": obs_dim,
+                             "act_dim": act_dim, "obs_transform": obs_transform, "dataset_return_mean": buffer.return_mean,
+                             "iteration": iteration}, os.path.join(run_dir, "model.pt"))
+            save_atomic({"learner": learner.state_dict(), "sampler_rng": buffer.generator.get_state(),
+                         "torch_rng": torch.get_rng_state(), "iteration": iteration}, checkpoint_path)
+        with open(metrics_path, "a", newline="") as f:
+            csv.writer(f).writerow([iteration, round(time.time() - start_time, 1), *(means[k] for k in learner.metrics),
+                                    *row, round(speed, 1)])
+        totals, window, window_start = {}, 0, time.time()

@@ -1,0 +1,120 @@
+"""Behaviour of omiga_coda.py: the three losses by hand, the mixer, message gradients, the ablation, a
+short run with reload."""
+
+import csv
+import math
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+
+import data
+import omiga_coda
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_losses_by_hand_with_clamp_and_shift():
+    alpha, gamma = 2.0, 0.5
+    w_target = torch.tensor([[1.0, 2.0]])  # (B=1, N=2)
+    target_q = torch.tensor([[3.0, 30.0]])
+    v = torch.tensor([[1.0, 1.0]], requires_grad=True)
+    log_prob = torch.tensor([[-1.0, -2.0]])
+    q_tot, target_v_tot = torch.tensor([4.0]), torch.tensor([6.0])
+    reward, done = torch.tensor([1.0]), torch.tensor([0.0])
+    policy_loss, q_loss, v_loss = omiga_coda.omiga_losses(q_tot, target_q, w_target, v, target_v_tot, log_prob,
+                                                          reward, done, alpha, gamma)
+    assert q_loss.item() == pytest.approx((4.0 - (1 + 0.5 * 6.0)) ** 2)  # = 0
+    z = [1.0 * (3 - 1) / 2, min(2.0 * (30 - 1) / 2, 10.0)]  # [1, 29 clamped to 10]
+    max_z = max(max(z), -1.0)
+    v_by_hand = (math.exp(z[0] - max_z) + math.exp(-max_z) * 1.0 * 1 / 2
+                 + math.exp(z[1] - max_z) + math.exp(-max_z) * 2.0 * 1 / 2) / 2
+    assert v_loss.item() == pytest.approx(v_by_hand, rel=1e-6)
+    assert policy_loss.item() == pytest.approx(-(math.exp(z[0]) * -1.0 + math.exp(z[1]) * -2.0) / 2, rel=1e-6)
+    v_loss.backward()
+    assert v.grad[0, 1] == pytest.approx(math.exp(-max_z) * 2.0 / 2 / 2)  # clamped z: only the linear term moves V
+
+
+def test_max_z_floor_when_all_z_negative():
+    w = torch.ones(1, 2)
+    _, _, v_loss = omiga_coda.omiga_losses(torch.zeros(1), torch.tensor([[-10.0, -20.0]]), w, torch.zeros(1, 2),
+                                           torch.zeros(1), torch.zeros(1, 2), torch.zeros(1), torch.zeros(1), 1.0, 0.9)
+    assert v_loss.item() == pytest.approx((math.exp(-10 + 1) + math.exp(-10 + 1)) / 2)  # max_z = -1, z clamped at -10
+
+
+def test_mixer_weights_are_positive():
+    mixer = omiga_coda.Mixer(n_agents=5, state_dim=7, hidden=16)
+    w, b = mixer(torch.randn(64, 7) * 10)
+    assert w.shape == (64, 5) and b.shape == (64,) and (w >= 0).all()
+
+
+def test_log_prob_of_tanh_gaussian():
+    actor = omiga_coda.Actor(n_agents=2, obs_dim=3, act_dim=1, hidden=16, comm=False)
+    obs = torch.randn(4, 2, 3)
+    mean, log_std = actor(obs)
+    action = torch.tensor([0.3, -0.5, 0.9, 0.0]).view(4, 1, 1).expand(4, 2, 1)
+    u = torch.atanh(action)
+    expected = torch.distributions.Normal(mean, log_std.exp()).log_prob(u) - torch.log(1 - action ** 2 + 1e-7)
+    torch.testing.assert_close(actor.log_prob(obs, action), expected.sum(-1))
+
+
+def make_learner(tiny_hck1, comm=True):
+    args = omiga_coda.Args(task="hc-k1", dataset=tiny_hck1, comm=comm, hidden=32)
+    torch.manual_seed(0)
+    return omiga_coda.OMIGA(args, 6, 4, 1, 17, torch.device("cpu")), data.ReplayBuffer(data.load_npz(tiny_hck1))
+
+
+def test_policy_loss_reaches_other_agents_messages_and_never_the_critics(tiny_hck1):
+    learner, buffer = make_learner(tiny_hck1)
+    batch = buffer.sample(32)
+    obs = batch["obs"].clone().requires_grad_(True)
+    log_prob = learner.actor.log_prob(obs, batch["action"])
+    (-log_prob[:, 3].mean()).backward()  # agent j = 3's policy loss
+    assert obs.grad[:, [0, 1, 2, 4, 5]].abs().sum() > 0  # through agent i's message encoder
+    policy_loss, q_loss, v_loss = learner.losses(batch)
+    learner.actor.zero_grad(set_to_none=True)
+    policy_loss.backward()
+    assert learner.actor.comm.message.weight.grad.abs().sum() > 0
+    assert all(p.grad is None for p in [*learner.values.parameters(), *learner.mixer.parameters()])
+    (q_loss + v_loss).backward()
+    assert learner.actor.comm.message.weight.grad.abs().sum() > 0
+    grads = [p.grad.clone() for p in learner.actor.parameters()]
+    learner.losses(batch)[1].backward()  # the Q loss again: the actor's gradients do not move
+    assert all(torch.equal(g, p.grad) for g, p in zip(grads, learner.actor.parameters()))
+
+
+def test_no_comm_has_no_communication_parameters():
+    actor = omiga_coda.Actor(6, 4, 1, 64, comm=False)
+    assert actor.comm is None and actor.trunk_message is None
+    assert not [n for n, _ in actor.named_parameters() if "comm" in n or "message" in n]
+
+
+def test_checkpoint_reload_gives_identical_actions(tiny_hck1, tmp_path):
+    learner, buffer = make_learner(tiny_hck1)
+    for _ in range(3):
+        learner.update(buffer.sample(16))
+    path = str(tmp_path / "model.pt")
+    torch.save({"actor": learner.actor.state_dict(), "args": vars(learner.args), "n_agents": 6, "obs_dim": 4,
+                "act_dim": 1, "obs_transform": None, "dataset_return_mean": 1.0}, path)
+    actor, _ = omiga_coda.load_model(path, torch.device("cpu"))
+    obs = torch.randn(7, 6, 4)
+    assert torch.equal(actor.act(obs), learner.actor.act(obs))
+
+
+@pytest.mark.parametrize("comm", ["--comm", "--no-comm"])
+def test_short_run_is_finite_and_reloads(tiny_hck1, tmp_path, comm):
+    def run(*args):
+        return subprocess.run([sys.executable, os.path.join(ROOT, "omiga_coda.py"), *args], cwd=tmp_path,
+                              capture_output=True, text=True, timeout=600)
+    result = run("--task", "hc-k1", "--dataset", tiny_hck1, comm, "--iterations", "200", "--log-every", "50",
+                 "--eval-every", "200", "--eval-episodes", "2", "--hidden", "64", "--threads", "1", "--run-name", "s")
+    assert result.returncode == 0, result.stderr
+    with open(tmp_path / "runs" / "s" / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 4
+    assert all(math.isfinite(float(r[k])) for r in rows for k in ("policy_loss", "q_loss", "v_loss"))
+    assert float(rows[-1]["q_loss"]) < float(rows[0]["q_loss"])
+    reload = run("--eval-only", str(tmp_path / "runs" / "s" / "model.pt"), "--eval-episodes", "2")
+    assert f"return {float(rows[-1]['eval_return_mean']):.1f}" in reload.stdout, reload.stderr
