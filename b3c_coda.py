@@ -51,7 +51,7 @@ class Args:
     eval_only: str = ""
     """path of a model.pt to load and evaluate, without training"""
     benchmark: bool = False
-    """time the update alone (sampling + one training iteration) and exit"""
+    """time the update alone (sampling + one training iteration) at the task's sizes on random data, and exit"""
 
     # Algorithm specific arguments
     alpha: float | None = None
@@ -121,11 +121,9 @@ class Communication(nn.Module):
     def forward(self, encoding: torch.Tensor) -> torch.Tensor:  # (B, N, encoding_dim) -> (B, N, d_k)
         c = self.message(encoding)  # (B, N, d_k) every agent's message
         B, N, d_k = c.shape
-        q, k, v = self.query_key_value(c).view(B, N, 3, self.heads, d_k // self.heads).unbind(2)  # (B, N, H, d_k/H)
-        # Eq. 5: softmax(Q K^T / sqrt(d_k)) V over the agents. N is small, so broadcasting beats batched matmuls.
-        scores = (q[:, :, None] * k[:, None]).sum(-1) / math.sqrt(d_k // self.heads)  # (B, N_query, N_key, H)
-        received = (torch.softmax(scores, dim=2)[..., None] * v[:, None]).sum(2)  # (B, N, H, d_k/H)
-        return self.norm(c + received.reshape(B, N, d_k))  # residual connection and layer norm
+        q, k, v = self.query_key_value(c).view(B, N, 3, self.heads, d_k // self.heads).permute(2, 0, 3, 1, 4)  # (B, H, N, d_k/H)
+        received = F.scaled_dot_product_attention(q, k, v)  # Eq. 5: softmax(Q K^T / sqrt(d_k)) V over the agents
+        return self.norm(c + received.transpose(1, 2).reshape(B, N, d_k))  # residual connection and layer norm
 
 
 class Actor(nn.Module):
@@ -205,9 +203,10 @@ def actor_objective(q_policy, q_data, policy_action, data_action, alpha, beta):
     return -w * q_policy.mean() + beta * bc, bc
 
 
-def soft_update(target: nn.Module, source: nn.Module, tau: float):
+def soft_update(target: list[torch.Tensor], source: list[torch.Tensor], tau: float):
+    """Polyak averaging of target parameters towards source parameters, t <- t + tau (s - t), in one call."""
     with torch.no_grad():
-        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)  # t <- t + tau (s - t)
+        torch._foreach_lerp_(target, source, tau)
 
 
 def evaluate(actor, task, episodes, seed, device, obs_transform=None, bf16=False):
@@ -243,6 +242,7 @@ class B3C:
         # fused: one kernel for all parameters (CPU and CUDA), the same update as the loop over tensors
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.learning_rate, fused=True)
         self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=args.learning_rate, fused=True)
+        self.target_parameters = list(self.target_critic.parameters())
 
     def actor_loss(self, batch, alpha):
         """Eq. 7 on a batch; also returns Q_tot(s, o, a), whose graph the critic loss reuses."""
@@ -250,9 +250,9 @@ class B3C:
             mixing = self.critic.mixing(batch["state"])  # shared by Q_tot(s, o, a) and Q_tot(s, o, pi)
             q_data = self.critic.mix(self.critic.agent_q(batch["obs"], batch["action"]), mixing).float()  # (B,)
             policy_action = self.actor.sample(batch["obs"])  # (B, N, act_dim), messages exchanged inside
-            self.critic.requires_grad_(False)  # the actor loss moves the actor only
+            self.critic.q.requires_grad_(False)  # the actor loss moves the actor only
             q_agents = self.critic.agent_q(batch["obs"], policy_action)
-            self.critic.requires_grad_(True)
+            self.critic.q.requires_grad_(True)
             q_policy = self.critic.mix(q_agents, [m.detach() for m in mixing]).float()
         loss, bc = actor_objective(q_policy, q_data, policy_action.float(), batch["action"], alpha, self.args.beta)
         return loss, bc, q_data, q_policy
@@ -269,14 +269,14 @@ class B3C:
         actor_loss, bc, q_data, q_policy = self.actor_loss(batch, self.alpha)
         self.actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
-        nn.utils.clip_grad_norm_(self.actor.parameters(), self.args.grad_clip, foreach=True)
+        nn.utils.clip_grad_norm_(self.actor_optimizer.param_groups[0]["params"], self.args.grad_clip, foreach=True)
         self.actor_optimizer.step()
         critic_loss = self.critic_loss(batch, q_data, self.critic_clip)  # the critic is unchanged so far
         self.critic_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()
-        nn.utils.clip_grad_norm_(self.critic.parameters(), self.args.grad_clip, foreach=True)
+        nn.utils.clip_grad_norm_(self.critic_optimizer.param_groups[0]["params"], self.args.grad_clip, foreach=True)
         self.critic_optimizer.step()
-        soft_update(self.target_critic, self.critic, self.args.tau)
+        soft_update(self.target_parameters, self.critic_optimizer.param_groups[0]["params"], self.args.tau)
         return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(), "bc_loss": bc.detach(),
                 "q_data": q_data.detach().mean(), "q_policy": q_policy.detach().mean()}
 
@@ -346,12 +346,15 @@ if __name__ == "__main__":
     env_sizes = envs.make(args.task, 1)
     N, obs_dim, act_dim, state_dim = env_sizes.n_agents, env_sizes.obs_dim, env_sizes.act_dim, env_sizes.state_dim
     episodes = args.eval_episodes or (100 if args.task.startswith("pp-") else 32)
-    dataset = data.load(args.task, args.dataset, args.dataset_episodes)
+    if args.benchmark:  # the update's speed depends on the sizes only
+        dataset = data.random_dataset(args.task, episodes=100, episode_length=1000, seed=args.seed)
+    else:
+        dataset = data.load(args.task, args.dataset, args.dataset_episodes)
     obs_transform = dataset.info.get("obs_transform")
     obs_dim = dataset.obs.shape[-1]  # OMIGA's published convention differs from the environment's
     buffer = data.ReplayBuffer(dataset, device, seed=args.seed)
     del dataset
-    print(f"dataset {args.task} {args.dataset}: {len(buffer.transitions):,} transitions, "
+    print(f"dataset {args.task} {'random (benchmark)' if args.benchmark else args.dataset}: {len(buffer.transitions):,} transitions, "
           f"return mean {buffer.return_mean:.1f}, max {buffer.return_max:.1f}")
     chosen = paper_alpha_m(args.task, args.dataset)
     alpha = args.alpha if args.alpha is not None else (chosen[0] if chosen else 1.0)

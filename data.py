@@ -95,6 +95,21 @@ class Dataset:
         return Dataset(**{name: getattr(self, name)[index] for name in FIELDS}, info=dict(self.info))
 
 
+def random_dataset(task: str, episodes: int, episode_length: int, seed: int = 0) -> Dataset:
+    """Random rows with the task's shapes (for benchmarks and tests that only need the sizes)."""
+    env = envs.make(task, 1)
+    rng = np.random.default_rng(seed)
+    L, R = episode_length, episodes * (episode_length + 1)
+    last = np.zeros(R, bool)
+    last[L::L + 1] = True
+    truncated = np.roll(last, -1)
+    return Dataset(state=rng.normal(size=(R, env.state_dim)).astype(np.float32),
+                   obs=rng.normal(size=(R, env.n_agents, env.obs_dim)).astype(np.float32),
+                   action=rng.uniform(-1, 1, (R, env.n_agents, env.act_dim)).astype(np.float32) * ~last[:, None, None],
+                   reward=rng.normal(size=R).astype(np.float32) * ~last, terminated=np.zeros(R, bool),
+                   truncated=truncated, last=last, info={"task": task, "random": True})
+
+
 def concatenate(parts: list[Dataset], info: dict) -> Dataset:
     return Dataset(**{name: np.concatenate([getattr(p, name) for p in parts]) for name in FIELDS}, info=info)
 

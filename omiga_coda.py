@@ -52,7 +52,7 @@ class Args:
     eval_only: str = ""
     """path of a model.pt to load and evaluate, without training"""
     benchmark: bool = False
-    """time the update alone (sampling + one training iteration) and exit"""
+    """time the update alone (sampling + one training iteration) at the task's sizes on random data, and exit"""
 
     # Algorithm specific arguments
     alpha: float = 10.0
@@ -101,11 +101,9 @@ class Communication(nn.Module):
     def forward(self, encoding: torch.Tensor) -> torch.Tensor:  # (B, N, encoding_dim) -> (B, N, d_k)
         c = self.message(encoding)  # (B, N, d_k) every agent's message
         B, N, d_k = c.shape
-        q, k, v = self.query_key_value(c).view(B, N, 3, self.heads, d_k // self.heads).unbind(2)  # (B, N, H, d_k/H)
-        # Eq. 5: softmax(Q K^T / sqrt(d_k)) V over the agents. N is small, so broadcasting beats batched matmuls.
-        scores = (q[:, :, None] * k[:, None]).sum(-1) / math.sqrt(d_k // self.heads)  # (B, N_query, N_key, H)
-        received = (torch.softmax(scores, dim=2)[..., None] * v[:, None]).sum(2)  # (B, N, H, d_k/H)
-        return self.norm(c + received.reshape(B, N, d_k))  # residual connection and layer norm
+        q, k, v = self.query_key_value(c).view(B, N, 3, self.heads, d_k // self.heads).permute(2, 0, 3, 1, 4)  # (B, H, N, d_k/H)
+        received = F.scaled_dot_product_attention(q, k, v)  # Eq. 5: softmax(Q K^T / sqrt(d_k)) V over the agents
+        return self.norm(c + received.transpose(1, 2).reshape(B, N, d_k))  # residual connection and layer norm
 
 
 class Actor(nn.Module):
@@ -191,9 +189,10 @@ def omiga_losses(q_tot, target_q, w_target, v, target_v_tot, log_prob, reward, d
     return policy_loss, q_loss, v_loss
 
 
-def soft_update(target: nn.Module, source: nn.Module, tau: float):
+def soft_update(target: list[torch.Tensor], source: list[torch.Tensor], tau: float):
+    """Polyak averaging of target parameters towards source parameters, t <- t + tau (s - t), in one call."""
     with torch.no_grad():
-        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)  # t <- t + tau (s - t)
+        torch._foreach_lerp_(target, source, tau)
 
 
 def evaluate(actor, task, episodes, seed, device, obs_transform=None, bf16=False):
@@ -235,6 +234,8 @@ class OMIGA:
         self.actor_optimizer = adam(self.actor.parameters())
         self.q_optimizer = adam([*self.values.q.parameters(), *self.mixer.parameters()])
         self.v_optimizer = adam(self.values.v.parameters())
+        self.target_parameters = [*self.target_values.parameters(), *self.target_mixer.parameters()]
+        self.source_parameters = [*self.values.parameters(), *self.mixer.parameters()]
 
     def losses(self, batch):
         with torch.autocast(self.device.type, torch.bfloat16, enabled=self.args.bf16):
@@ -261,8 +262,7 @@ class OMIGA:
         for optimizer in optimizers:  # each network's gradient is clipped on its own, as with three backward passes
             nn.utils.clip_grad_norm_(optimizer.param_groups[0]["params"], self.args.grad_clip, foreach=True)
             optimizer.step()
-        soft_update(self.target_values, self.values, self.args.tau)
-        soft_update(self.target_mixer, self.mixer, self.args.tau)
+        soft_update(self.target_parameters, self.source_parameters, self.args.tau)
         return {"policy_loss": policy_loss.detach(), "q_loss": q_loss.detach(), "v_loss": v_loss.detach()}
 
     def state_dict(self):
@@ -332,12 +332,15 @@ if __name__ == "__main__":
     env_sizes = envs.make(args.task, 1)
     N, obs_dim, act_dim, state_dim = env_sizes.n_agents, env_sizes.obs_dim, env_sizes.act_dim, env_sizes.state_dim
     episodes = args.eval_episodes or (100 if args.task.startswith("pp-") else 32)
-    dataset = data.load(args.task, args.dataset, args.dataset_episodes)
+    if args.benchmark:  # the update's speed depends on the sizes only
+        dataset = data.random_dataset(args.task, episodes=100, episode_length=1000, seed=args.seed)
+    else:
+        dataset = data.load(args.task, args.dataset, args.dataset_episodes)
     obs_transform = dataset.info.get("obs_transform")
     obs_dim = dataset.obs.shape[-1]  # OMIGA's published convention differs from the environment's
     buffer = data.ReplayBuffer(dataset, device, seed=args.seed)
     del dataset
-    print(f"dataset {args.task} {args.dataset}: {len(buffer.transitions):,} transitions, "
+    print(f"dataset {args.task} {'random (benchmark)' if args.benchmark else args.dataset}: {len(buffer.transitions):,} transitions, "
           f"return mean {buffer.return_mean:.1f}, max {buffer.return_max:.1f}")
     print(f"alpha {args.alpha}")
     learner = OMIGA(args, N, obs_dim, act_dim, state_dim, device)

@@ -152,3 +152,17 @@ def test_paper_defaults_are_chosen_and_printed(tiny_hck1, tmp_path):
 def test_bad_arguments_fail_clearly(tiny_hck1, tmp_path, args, message):
     result = run(*[tiny_hck1 if a == "TINY" else a for a in args], "--iterations", "1", cwd=tmp_path)
     assert result.returncode != 0 and message in result.stderr
+
+
+def test_communication_is_eq5_with_residual_and_layer_norm():
+    torch.manual_seed(0)
+    comm = b3c_coda.Communication(encoding_dim=5, message_dim=4, heads=1)
+    e = torch.randn(3, 6, 5)  # (B, N, encoding)
+    c = comm.message(e)
+    W_q, W_k, W_v = comm.query_key_value.weight.split(4)
+    Q, K, V = c @ W_q.T, c @ W_k.T, c @ W_v.T
+    attention = torch.softmax(Q @ K.transpose(1, 2) / math.sqrt(4), dim=-1)  # (B, N, N), rows sum to one
+    expected = torch.nn.functional.layer_norm(c + attention @ V, (4,), comm.norm.weight, comm.norm.bias)
+    torch.testing.assert_close(comm(e), expected)
+    permuted = comm(e[:, [2, 0, 1, 3, 4, 5]])  # attention is equivariant to the order of the agents
+    torch.testing.assert_close(permuted, comm(e)[:, [2, 0, 1, 3, 4, 5]])
