@@ -147,6 +147,17 @@ def save_atomic(obj, path):
     os.replace(tmp, path)
 
 
+def keep_log_rows_up_to(path, column, last):
+    """On resume, drop the log rows written after the checkpoint, so that no step appears twice."""
+    if os.path.exists(path):
+        with open(path, newline="") as f:
+            rows = list(csv.reader(f))
+        kept = rows[:1] + [row for row in rows[1:] if int(row[rows[0].index(column)]) <= last]
+        with open(f"{path}.tmp", "w", newline="") as f:
+            csv.writer(f).writerows(kept)
+        os.replace(f"{path}.tmp", path)
+
+
 def policy_snapshot(actor, args, step, eval_mean, eval_std):
     """What data.py needs to roll out a behaviour policy, and no more."""
     return {"task": args.task, "hidden": args.hidden, "actor": actor.state_dict(), "step": step,
@@ -167,7 +178,7 @@ if __name__ == "__main__":
     critic = Critic(state_dim, args.hidden)
     return_norm = RunningMeanStd(())  # scale of the discounted return, for reward scaling
     optimizer = torch.optim.Adam([*actor.parameters(), *critic.parameters()], lr=args.learning_rate, eps=1e-5)
-    step, start_time, best_eval = 0, time.time(), -np.inf
+    step, seconds_before = 0, 0.0
 
     checkpoint_path = os.path.join(run_dir, "checkpoint.pt")
     if args.resume:
@@ -179,8 +190,9 @@ if __name__ == "__main__":
         return_norm.load_state_dict(checkpoint["return_norm"])
         optimizer.load_state_dict(checkpoint["optimizer"])
         torch.set_rng_state(checkpoint["torch_rng"])
-        step = checkpoint["step"]
+        step, seconds_before = checkpoint["step"], checkpoint.get("seconds", 0.0)
         env = envs.make(args.task, args.num_envs, seed=args.seed + step)  # fresh episodes, new noise
+        keep_log_rows_up_to(os.path.join(run_dir, "progress.csv"), "step", step)
         print(f"resumed {run_dir} at step {step}")
     else:
         print("| argument | value |\n|---|---|\n" + "\n".join(f"| {k} | {v} |" for k, v in asdict(args).items()))
@@ -203,6 +215,7 @@ if __name__ == "__main__":
     discounted_return = np.zeros(E)
     recent_returns = []
 
+    start_time = time.time() - seconds_before
     obs, state = (torch.from_numpy(x) for x in env.reset())
     if step == 0:
         actor.obs_norm.update(obs)
@@ -287,7 +300,8 @@ if __name__ == "__main__":
                         os.path.join(run_dir, "policies", f"step_{step:09d}.pt"))
             save_atomic({"actor": actor.state_dict(), "critic": critic.state_dict(),
                          "return_norm": return_norm.state_dict(), "optimizer": optimizer.state_dict(),
-                         "torch_rng": torch.get_rng_state(), "step": step, "args": asdict(args)}, checkpoint_path)
+                         "torch_rng": torch.get_rng_state(), "step": step, "seconds": time.time() - start_time,
+                         "args": asdict(args)}, checkpoint_path)
             print(f"step {step:>10,}  eval return {eval_mean:8.1f} +- {eval_std:6.1f}  "
                   f"train return {row['train_return'] if recent_returns else float('nan'):8.1f}  "
                   f"std {row['action_std']:.3f}  {steps_per_second:,.0f} steps/s", flush=True)

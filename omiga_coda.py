@@ -289,6 +289,16 @@ def save_atomic(obj, path):
     os.replace(tmp, path)
 
 
+def keep_log_rows_up_to(path, column, last):
+    """On resume, drop the log rows written after the checkpoint, so that no iteration appears twice."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    kept = rows[:1] + [row for row in rows[1:] if int(row[rows[0].index(column)]) <= last]
+    with open(f"{path}.tmp", "w", newline="") as f:
+        csv.writer(f).writerows(kept)
+    os.replace(f"{path}.tmp", path)
+
+
 def load_model(path: str, device: torch.device):
     """The actor of a model.pt and what evaluating it needs."""
     saved = torch.load(path, map_location=device, weights_only=False)
@@ -361,6 +371,7 @@ if __name__ == "__main__":
         buffer.generator.set_state(checkpoint["sampler_rng"].cpu())
         torch.set_rng_state(checkpoint["torch_rng"].cpu())
         start_iteration = checkpoint["iteration"]
+        keep_log_rows_up_to(metrics_path, "iteration", start_iteration)
         print(f"resumed {run_dir} at iteration {start_iteration}")
     else:
         with open(os.path.join(run_dir, "args.md"), "w") as f:

@@ -28,6 +28,8 @@ def test_short_run_then_resume(tmp_path):
     assert first.returncode == 0, first.stderr
     run_dir = tmp_path / "runs" / "t"
     assert sorted(os.listdir(run_dir / "policies")) == ["step_000000064.pt", "step_000000128.pt"]
+    with open(run_dir / "progress.csv", "a") as f:  # a row written after the checkpoint, before a kill
+        f.write("192,0,,,,0,0,0,0,0\n")
     resumed = train(tmp_path, "--total-steps", "256", "--resume")
     assert resumed.returncode == 0 and "resumed" in resumed.stdout, resumed.stderr
     with open(run_dir / "progress.csv") as f:
