@@ -299,6 +299,13 @@ def keep_log_rows_up_to(path, column, last):
     os.replace(f"{path}.tmp", path)
 
 
+def save_model(path, actor, args: Args, n_agents, obs_dim, act_dim, obs_transform, dataset_return_mean, iteration):
+    """The actor and what evaluating it needs: its sizes, the observation convention, the normaliser of scores."""
+    save_atomic({"actor": actor.state_dict(), "args": asdict(args), "n_agents": n_agents, "obs_dim": obs_dim,
+                 "act_dim": act_dim, "obs_transform": obs_transform, "dataset_return_mean": dataset_return_mean,
+                 "iteration": iteration}, path)
+
+
 def load_model(path: str, device: torch.device):
     """The actor of a model.pt and what evaluating it needs."""
     saved = torch.load(path, map_location=device, weights_only=False)
@@ -400,9 +407,8 @@ if __name__ == "__main__":
             print(f"iteration {iteration:>8,}  eval return {mean:.1f} +- {std:.1f}  normalised score {row[2]:.3f}",
                   flush=True)
             if args.save_model:
-                save_atomic({"actor": learner.actor.state_dict(), "args": asdict(args), "n_agents": N, "obs_dim": obs_dim,
-                             "act_dim": act_dim, "obs_transform": obs_transform, "dataset_return_mean": buffer.return_mean,
-                             "iteration": iteration}, os.path.join(run_dir, "model.pt"))
+                save_model(os.path.join(run_dir, "model.pt"), learner.actor, args, N, obs_dim, act_dim, obs_transform,
+                           buffer.return_mean, iteration)
             save_atomic({"learner": learner.state_dict(), "sampler_rng": buffer.generator.get_state(),
                          "torch_rng": torch.get_rng_state(), "iteration": iteration}, checkpoint_path)
         with open(metrics_path, "a", newline="") as f:

@@ -49,3 +49,13 @@ def tiny_hck1(policy_dir, tmp_path_factory):
     path = str(tmp_path_factory.mktemp("datasets") / "hc-k1-tiny.npz")
     data.save(dataset, path)
     return path
+
+
+def assert_reload_gives_identical_actions(module, learner, buffer, path):
+    """Train a few steps, save the actor as the script does, reload it, compare deterministic actions."""
+    for _ in range(3):
+        learner.update(buffer.sample(16))
+    module.save_model(path, learner.actor, learner.args, 6, 4, 1, None, 1.0, iteration=3)
+    actor, saved = module.load_model(path, torch.device("cpu"))
+    obs = torch.randn(7, 6, 4)
+    assert saved["iteration"] == 3 and torch.equal(actor.act(obs), learner.actor.act(obs))

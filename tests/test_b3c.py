@@ -13,6 +13,7 @@ import torch
 
 import b3c_coda
 import data
+from conftest import assert_reload_gives_identical_actions
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -131,17 +132,10 @@ def test_resume_continues(tiny_hck1, tmp_path):
 
 def test_checkpoint_reload_gives_identical_actions(tiny_hck1, tmp_path):
     learner, buffer = make_learner(tiny_hck1)
-    for _ in range(3):
-        learner.update(buffer.sample(16))
-    path = str(tmp_path / "model.pt")
-    torch.save({"actor": learner.actor.state_dict(), "args": vars(learner.args), "n_agents": 6, "obs_dim": 4,
-                "act_dim": 1, "obs_transform": None, "dataset_return_mean": 1.0}, path)
-    actor, _ = b3c_coda.load_model(path, torch.device("cpu"))
-    obs = torch.randn(7, 6, 4)
-    assert torch.equal(actor.act(obs), learner.actor.act(obs))
+    assert_reload_gives_identical_actions(b3c_coda, learner, buffer, str(tmp_path / "model.pt"))
 
 
-def test_paper_defaults_are_chosen_and_printed(tiny_hck1, tmp_path):
+def test_paper_defaults():
     assert b3c_coda.paper_alpha_m("hc-k1", "e-m2") == (4, 1)
     assert b3c_coda.paper_alpha_m("hop", "mr") == (0.25, 0.1)
     assert b3c_coda.paper_alpha_m("pp-0.5", "e") == (8, 1)

@@ -11,6 +11,7 @@ import pytest
 import torch
 
 import data
+from conftest import assert_reload_gives_identical_actions
 import omiga_coda
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -93,14 +94,7 @@ def test_no_comm_has_no_communication_parameters():
 
 def test_checkpoint_reload_gives_identical_actions(tiny_hck1, tmp_path):
     learner, buffer = make_learner(tiny_hck1)
-    for _ in range(3):
-        learner.update(buffer.sample(16))
-    path = str(tmp_path / "model.pt")
-    torch.save({"actor": learner.actor.state_dict(), "args": vars(learner.args), "n_agents": 6, "obs_dim": 4,
-                "act_dim": 1, "obs_transform": None, "dataset_return_mean": 1.0}, path)
-    actor, _ = omiga_coda.load_model(path, torch.device("cpu"))
-    obs = torch.randn(7, 6, 4)
-    assert torch.equal(actor.act(obs), learner.actor.act(obs))
+    assert_reload_gives_identical_actions(omiga_coda, learner, buffer, str(tmp_path / "model.pt"))
 
 
 @pytest.mark.parametrize("comm", ["--comm", "--no-comm"])
