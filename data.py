@@ -130,10 +130,11 @@ def load_policy(path: str):
     return actor.eval(), snapshot
 
 
-def rollout(task: str, policy_paths: list[str], episodes: int, seed: int, num_envs: int = 50,
-            progress: bool = True) -> Dataset:
+def rollout(task: str, policy_paths: list[str], episodes: int, seed: int, progress: bool = True) -> Dataset:
     """Stochastic rollouts of behaviour policies: `episodes` split evenly over `policy_paths` (a series
-    for medium-replay), each policy's share split evenly over up to `num_envs` parallel environments."""
+    for medium-replay), each policy's share split evenly over parallel environments (50 MaMuJoCo robots,
+    or 1000 predator-prey worlds, which step together in numpy)."""
+    num_envs = 1000 if envs.parse_task(task)[0] == "pp" else 50
     parts, start = [], time.time()
     shares = np.diff(np.linspace(0, episodes, len(policy_paths) + 1).round().astype(int))
     for p, (path, share) in enumerate(zip(policy_paths, shares)):

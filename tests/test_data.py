@@ -11,7 +11,7 @@ import data
 
 
 def test_rollout_layout_and_next_observation(policy_dir):
-    d = data.rollout("hop", [os.path.join(policy_dir, "hop", "e.pt")], episodes=6, seed=0, num_envs=3, progress=False)
+    d = data.rollout("hop", [os.path.join(policy_dir, "hop", "e.pt")], episodes=6, seed=0, progress=False)
     assert d.last.sum() == 6 and len(d.episode_returns()) == 6
     assert d.terminated.sum() + d.truncated.sum() == 6  # an untrained hopper falls: terminated, not truncated
     assert d.terminated.any() and not (d.terminated & d.truncated).any()
