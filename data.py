@@ -146,41 +146,53 @@ def rollout(task: str, policy_paths: list[str], episodes: int, seed: int, progre
         env = envs.make(task, E, seed=seed + 1000 * p)
         noise = torch.Generator().manual_seed(seed + 1000 * p)
         obs, state = env.reset()
-        steps, finished, shown = [], np.zeros(E, int), 0.0
+        # Preallocated step arrays (T, E, ...): no environment needs more than quota x episode_limit steps,
+        # and pages never written are never resident. (Keeping one small array per step fragments the heap.)
+        T_max = int(quota.max()) * env.episode_limit
+        steps = {"state": np.empty((T_max,) + state.shape, np.float32), "obs": np.empty((T_max,) + obs.shape, np.float32),
+                 "action": np.empty((T_max, E, env.n_agents, env.act_dim), np.float32),
+                 "reward": np.empty((T_max, E), np.float32), "terminated": np.empty((T_max, E), bool),
+                 "truncated": np.empty((T_max, E), bool), "recording": np.empty((T_max, E), bool)}
+        finals = {}  # (step, env) -> (final state, final observation) of each recorded episode
+        t, finished, shown = 0, np.zeros(E, int), 0.0
         while (finished < quota).any():
             with torch.no_grad():
                 mean, std = actor(torch.from_numpy(obs))
                 action = (mean + std * torch.randn(mean.shape, generator=noise)).clamp(-1, 1).numpy()
             next_obs, next_state, reward, terminated, truncated, info = env.step(action)
-            steps.append(dict(state=state, obs=obs, action=action, reward=reward, terminated=terminated,
-                              truncated=truncated, final_state=info["final_state"], final_obs=info["final_obs"],
-                              recording=finished < quota))
-            finished += (terminated | truncated) & (finished < quota)
-            obs, state = next_obs, next_state
+            recording = finished < quota
+            for name, value in (("state", state), ("obs", obs), ("action", action), ("reward", reward),
+                                ("terminated", terminated), ("truncated", truncated), ("recording", recording)):
+                steps[name][t] = value
+            for e in np.flatnonzero((terminated | truncated) & recording):
+                finals[t, e] = info["final_state"][e].copy(), info["final_obs"][e].copy()
+            finished += (terminated | truncated) & recording
+            obs, state, t = next_obs, next_state, t + 1
             if progress and (time.time() - shown > 2 or not (finished < quota).any()):
                 shown = time.time()
                 print(f"\r  policy {p + 1}/{len(policy_paths)}: {finished.sum()}/{share} episodes "
                       f"({time.time() - start:.0f} s)", end="", file=sys.stderr, flush=True)
         env.close()
-        steps = {k: np.stack([step[k] for step in steps], axis=1) for k in steps[0]}  # (E, T, ...)
-        parts += [_episode_rows(steps, e) for e in range(E)]
+        steps = {k: v[:t].swapaxes(0, 1) for k, v in steps.items()}  # (E, T, ...) views
+        parts += [_episode_rows(steps, finals, e) for e in range(E)]
     if progress:
         print(file=sys.stderr)
     return concatenate(parts, {"task": task, "policies": [os.path.basename(p) for p in policy_paths],
                                "episodes": int(episodes), "seed": int(seed)})
 
 
-def _episode_rows(steps: dict, e: int) -> Dataset:
+def _episode_rows(steps: dict, finals: dict, e: int) -> Dataset:
     """Rows of environment e: its recorded steps, with a final row after each step that ended an episode."""
     t = np.flatnonzero(steps["recording"][e])
     ended = t[steps["terminated"][e, t] | steps["truncated"][e, t]]
     order = np.argsort(np.concatenate([2 * t, 2 * ended + 1]))  # a final row follows its episode's last step
     rows = lambda step_values, final_values: np.concatenate([step_values, final_values])[order]  # noqa: E731
     zeros = lambda x: np.zeros((len(ended),) + x.shape[2:], x.dtype)  # noqa: E731
-    return Dataset(state=rows(steps["state"][e, t], steps["final_state"][e, ended]).astype(np.float32),
-                   obs=rows(steps["obs"][e, t], steps["final_obs"][e, ended]).astype(np.float32),
-                   action=rows(steps["action"][e, t], zeros(steps["action"])).astype(np.float32),
-                   reward=rows(steps["reward"][e, t], zeros(steps["reward"])).astype(np.float32),
+    final_state = np.array([finals[s, e][0] for s in ended], np.float32).reshape((len(ended),) + steps["state"].shape[2:])
+    final_obs = np.array([finals[s, e][1] for s in ended], np.float32).reshape((len(ended),) + steps["obs"].shape[2:])
+    return Dataset(state=rows(steps["state"][e, t], final_state), obs=rows(steps["obs"][e, t], final_obs),
+                   action=rows(steps["action"][e, t], zeros(steps["action"])),
+                   reward=rows(steps["reward"][e, t], zeros(steps["reward"])),
                    terminated=rows(steps["terminated"][e, t], zeros(steps["terminated"])),
                    truncated=rows(steps["truncated"][e, t], zeros(steps["truncated"])),
                    last=rows(np.zeros(len(t), bool), np.ones(len(ended), bool)))
