@@ -157,15 +157,19 @@ def swimmer_xml(segments: int = SWIMMER_SEGMENTS) -> str:
 
 @contextlib.contextmanager
 def _without_settotalmass_warning():
-    """MuJoCo 4 writes a deprecation warning to stderr for every Gymnasium model that sets `settotalmass`
-    (the physics is unchanged). Capture the C-level stderr while a model compiles and pass on all else."""
+    """MuJoCo 4 warns that `settotalmass` is deprecated for every Gymnasium model that sets it (the physics is
+    unchanged): it writes the warning to the C-level stderr and appends it to MUJOCO_LOG.TXT in the current
+    folder. While a model compiles, capture stderr and pass on everything else, and work in a temporary
+    folder so that no log file is left behind."""
     sys.stderr.flush()
-    saved = os.dup(2)
-    with tempfile.TemporaryFile() as captured:
+    saved, folder = os.dup(2), os.getcwd()
+    with tempfile.TemporaryFile() as captured, tempfile.TemporaryDirectory() as scratch:
         os.dup2(captured.fileno(), 2)
+        os.chdir(scratch)
         try:
             yield
         finally:
+            os.chdir(folder)
             os.dup2(saved, 2)
             os.close(saved)
             captured.seek(0)

@@ -200,8 +200,10 @@ def test_bad_actions_raise(task):
         env.step(bad)
 
 
-def test_no_warning_flood(capfd):
+def test_no_warning_flood(capfd, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     for task in envs.PAPER_TASKS:
         envs.make(task, 2).reset()
     out, err = capfd.readouterr()
     assert out == "" and err == ""
+    assert list(tmp_path.iterdir()) == []  # no MUJOCO_LOG.TXT left in the working folder
