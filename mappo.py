@@ -10,13 +10,14 @@ agents never communicate, like the online algorithms that made the paper's datas
 Every evaluation writes a policy snapshot (runs/<run>/policies/step_<N>.pt: actor, observation
 normaliser, evaluated return) and an atomic training checkpoint (runs/<run>/checkpoint.pt) that
 --resume continues from. The environments restart fresh episodes on resume.
-Why PPO: on-policy updates over many parallel environments keep both CPU cores busy with batched
-network calls; the env steps dominate (see the README table).
+Why PPO: the environment steps dominate on a CPU (see the README table), and on-policy updates over
+many parallel environments need one batched network call per step for all of them.
 """
 
 import csv
 import os
 import time
+from collections import deque
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -177,7 +178,8 @@ if __name__ == "__main__":
     actor = Actor(N, obs_dim, act_dim, args.hidden)
     critic = Critic(state_dim, args.hidden)
     return_norm = RunningMeanStd(())  # scale of the discounted return, for reward scaling
-    optimizer = torch.optim.Adam([*actor.parameters(), *critic.parameters()], lr=args.learning_rate, eps=1e-5)
+    parameters = [*actor.parameters(), *critic.parameters()]
+    optimizer = torch.optim.Adam(parameters, lr=args.learning_rate, eps=1e-5)
     step, seconds_before = 0, 0.0
 
     checkpoint_path = os.path.join(run_dir, "checkpoint.pt")
@@ -213,7 +215,7 @@ if __name__ == "__main__":
     done_buf = torch.zeros((T, E))
     value_buf = torch.zeros((T, E))
     discounted_return = np.zeros(E)
-    recent_returns = []
+    recent_returns = deque(maxlen=20)  # returns of the last finished training episodes
 
     start_time = time.time() - seconds_before
     obs, state = (torch.from_numpy(x) for x in env.reset())
@@ -246,7 +248,7 @@ if __name__ == "__main__":
                     scaled[cut] += args.gamma * critic(torch.from_numpy(info["final_state"][cut.numpy()])).double()
             reward_buf[t] = scaled.float()
             done_buf[t] = torch.from_numpy(terminated | truncated).float()
-            recent_returns += list(info["episode_return"][terminated | truncated])
+            recent_returns.extend(info["episode_return"][terminated | truncated])
             obs, state = torch.from_numpy(next_obs), torch.from_numpy(next_state)
         step += T * E
 
@@ -267,7 +269,7 @@ if __name__ == "__main__":
         b_action, b_logprob = action_buf.reshape(T * E, N, act_dim), logprob_buf.reshape(T * E, N)
         b_adv, b_return = advantages.reshape(-1), returns.reshape(-1)
         minibatch = T * E // args.num_minibatches
-        for epoch in range(args.update_epochs):
+        for _ in range(args.update_epochs):
             for idx in torch.randperm(T * E).split(minibatch):
                 mean, std = actor(b_obs[idx])
                 dist = torch.distributions.Normal(mean, std)
@@ -280,7 +282,7 @@ if __name__ == "__main__":
                 loss = policy_loss + args.vf_coef * value_loss - args.ent_coef * entropy
                 optimizer.zero_grad()
                 loss.backward()
-                nn.utils.clip_grad_norm_([*actor.parameters(), *critic.parameters()], args.max_grad_norm)
+                nn.utils.clip_grad_norm_(parameters, args.max_grad_norm)
                 optimizer.step()
         # the normalisers move between rollouts only, so the update sees the inputs the rollout saw
         actor.obs_norm.update(b_obs)
@@ -288,7 +290,7 @@ if __name__ == "__main__":
         steps_per_second = T * E / (time.time() - rollout_start)
 
         row = {"step": step, "seconds": round(time.time() - start_time, 1),
-               "train_return": np.mean(recent_returns[-20:]) if recent_returns else "",
+               "train_return": np.mean(recent_returns) if recent_returns else "",
                "eval_return_mean": "", "eval_return_std": "", "policy_loss": policy_loss.item(),
                "value_loss": value_loss.item(), "entropy": entropy.item(),
                "action_std": actor.log_std.exp().mean().item(), "steps_per_second": round(steps_per_second)}
