@@ -42,6 +42,9 @@ class Args:
     """continue from runs/<run>/checkpoint.pt"""
     threads: int = 1
     """torch CPU threads (1 lets two runs share a 2-core machine)"""
+    evaluate: str = ""
+    """path of a policy snapshot (runs/<run>/policies/step_<N>.pt or policies/<task>/<quality>.pt): print its
+    deterministic return over --eval-episodes episodes (evaluation seed 123, as in policies/README.md) and exit"""
 
     # Algorithm specific arguments
     num_envs: int = 16
@@ -167,6 +170,15 @@ def policy_snapshot(actor, args, step, eval_mean, eval_std):
 
 if __name__ == "__main__":
     args = tyro.cli(Args)
+    if args.evaluate:
+        snapshot = torch.load(args.evaluate, weights_only=False)
+        sizes = envs.make(snapshot["task"], 1)
+        actor = Actor(sizes.n_agents, sizes.obs_dim, sizes.act_dim, snapshot["hidden"])
+        actor.load_state_dict(snapshot["actor"])
+        mean, std = evaluate(actor, snapshot["task"], args.eval_episodes, seed=123)
+        print(f"{args.evaluate} ({snapshot['task']}, step {snapshot['step']:,}): deterministic return "
+              f"{mean:.1f} +- {std:.1f} over {args.eval_episodes} episodes")
+        raise SystemExit
     run_dir = os.path.join("runs", args.run_name or f"mappo__{args.task}__{args.seed}")
     os.makedirs(os.path.join(run_dir, "policies"), exist_ok=True)
     torch.set_num_threads(args.threads)

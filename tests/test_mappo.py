@@ -12,6 +12,7 @@ import torch
 
 import data
 import envs
+import mappo
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -37,6 +38,17 @@ def test_short_run_then_resume(tmp_path):
     assert steps == [64, 128, 192, 256]  # continued where it stopped, no step repeated
     actor, snapshot = data.load_policy(str(run_dir / "policies" / "step_000000256.pt"))
     assert snapshot["task"] == "pp-0.5" and snapshot["step"] == 256
+
+
+def test_evaluate_flag_reports_the_deterministic_return(tmp_path):
+    assert train(tmp_path, "--total-steps", "64").returncode == 0
+    path = str(tmp_path / "runs" / "t" / "policies" / "step_000000064.pt")
+    result = subprocess.run([sys.executable, os.path.join(ROOT, "mappo.py"), "--evaluate", path, "--eval-episodes", "2"],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    actor, _ = data.load_policy(path)
+    mean, std = mappo.evaluate(actor, "pp-0.5", 2, seed=123)  # the numbers policies/README.md reports
+    assert f"deterministic return {mean:.1f} +- {std:.1f} over 2 episodes" in result.stdout
 
 
 def test_resume_without_checkpoint_fails_clearly(tmp_path):
