@@ -135,6 +135,15 @@ def rollout(task: str, policy_paths: list[str], episodes: int, seed: int, progre
     for medium-replay), each policy's share split evenly over parallel environments (50 MaMuJoCo robots,
     or 1000 predator-prey worlds, which step together in numpy)."""
     num_envs = 1000 if envs.parse_task(task)[0] == "pp" else 50
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # the policy's forward pass is tiny: a second thread only waits (3x slower on 2 busy cores)
+    try:
+        return _rollout(task, policy_paths, episodes, seed, num_envs, progress)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _rollout(task, policy_paths, episodes, seed, num_envs, progress) -> Dataset:
     parts, start = [], time.time()
     shares = np.diff(np.linspace(0, episodes, len(policy_paths) + 1).round().astype(int))
     for p, (path, share) in enumerate(zip(policy_paths, shares)):
