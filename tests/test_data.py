@@ -33,6 +33,16 @@ def test_same_seed_same_bytes(policy_dir):
     assert a.state.tobytes() != c.state.tobytes()
 
 
+def test_rollout_gives_back_the_callers_thread_count(policy_dir):
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        data.rollout("pp-0.5", [os.path.join(policy_dir, "pp-0.5", "e.pt")], episodes=2, seed=0, progress=False)
+        assert torch.get_num_threads() == 2  # the rollout's one-thread setting does not leak into training
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_medium_replay_rolls_out_the_series(cached):
     d = data.load("hop", "mr", episodes=6)
     assert d.info["policies"] == ["step_0.pt", "step_1.pt", "step_2.pt"] and len(d.episode_returns()) == 6
