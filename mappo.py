@@ -25,6 +25,7 @@ import torch
 import torch.nn as nn
 import tyro
 
+import data
 import envs
 
 
@@ -171,10 +172,7 @@ def policy_snapshot(actor, args, step, eval_mean, eval_std):
 if __name__ == "__main__":
     args = tyro.cli(Args)
     if args.evaluate:
-        snapshot = torch.load(args.evaluate, weights_only=False)
-        sizes = envs.make(snapshot["task"], 1)
-        actor = Actor(sizes.n_agents, sizes.obs_dim, sizes.act_dim, snapshot["hidden"])
-        actor.load_state_dict(snapshot["actor"])
+        actor, snapshot = data.load_policy(args.evaluate)  # the one reader of these snapshots
         mean, std = evaluate(actor, snapshot["task"], args.eval_episodes, seed=123)
         print(f"{args.evaluate} ({snapshot['task']}, step {snapshot['step']:,}): deterministic return "
               f"{mean:.1f} +- {std:.1f} over {args.eval_episodes} episodes")
