@@ -387,7 +387,7 @@ if __name__ == "__main__":
     run_dir = os.path.join("runs", run_name)
     os.makedirs(run_dir, exist_ok=True)
     checkpoint_path, metrics_path = os.path.join(run_dir, "checkpoint.pt"), os.path.join(run_dir, "metrics.csv")
-    start_iteration = 0
+    start_iteration, seconds_before = 0, 0.0
     if args.resume:
         if not os.path.exists(checkpoint_path):
             raise FileNotFoundError(f"--resume: no checkpoint at {checkpoint_path}; run once without --resume first")
@@ -395,7 +395,7 @@ if __name__ == "__main__":
         learner.load_state_dict(checkpoint["learner"])
         buffer.generator.set_state(checkpoint["sampler_rng"].cpu())
         torch.set_rng_state(checkpoint["torch_rng"].cpu())
-        start_iteration = checkpoint["iteration"]
+        start_iteration, seconds_before = checkpoint["iteration"], checkpoint.get("seconds", 0.0)
         keep_log_rows_up_to(metrics_path, "iteration", start_iteration)
         print(f"resumed {run_dir} at iteration {start_iteration}")
     else:
@@ -405,7 +405,7 @@ if __name__ == "__main__":
             csv.writer(f).writerow(["iteration", "seconds", *learner.metrics, "eval_return_mean", "eval_return_std",
                                     "normalized_score", "iterations_per_second"])
 
-    start_time, window_start, window, totals = time.time(), time.time(), 0, {}
+    start_time, window_start, window, totals = time.time() - seconds_before, time.time(), 0, {}
     for iteration in range(start_iteration + 1, args.iterations + 1):
         metrics = learner.update(buffer.sample(args.batch_size))
         for k, v in metrics.items():
@@ -428,7 +428,8 @@ if __name__ == "__main__":
                 save_model(os.path.join(run_dir, "model.pt"), learner.actor, args, N, obs_dim, act_dim, obs_transform,
                            buffer.return_mean, iteration)
             save_atomic({"learner": learner.state_dict(), "sampler_rng": buffer.generator.get_state(),
-                         "torch_rng": torch.get_rng_state(), "iteration": iteration}, checkpoint_path)
+                         "torch_rng": torch.get_rng_state(), "iteration": iteration,
+                         "seconds": time.time() - start_time}, checkpoint_path)
         with open(metrics_path, "a", newline="") as f:
             csv.writer(f).writerow([iteration, round(time.time() - start_time, 1), *(means[k] for k in learner.metrics),
                                     *row, round(speed, 1)])
