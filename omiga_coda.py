@@ -126,7 +126,10 @@ class Actor(nn.Module):
         h = self.trunk(e)
         if self.comm is not None:
             h = h + self.trunk_message(self.comm(e))  # pi^i(a^i | o^i, m)
-        mean, log_std = self.mean_log_std(F.relu(h)).chunk(2, -1)
+        # the heads in float32 even under --bf16: the data's actions on the +-1 bound put the mean near
+        # atanh(1 - 1e-7) = 8.3, where bfloat16's spacing (0.06) is coarser than the learnt std (~0.04)
+        with torch.autocast(h.device.type, enabled=False):
+            mean, log_std = self.mean_log_std(F.relu(h).float()).chunk(2, -1)
         return mean, log_std.clamp(-5, 2)
 
     def log_prob(self, obs, action):

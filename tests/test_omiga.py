@@ -61,6 +61,19 @@ def test_log_prob_of_tanh_gaussian():
     torch.testing.assert_close(actor.log_prob(obs, action), expected.sum(-1))
 
 
+
+def test_policy_heads_stay_float32_under_bf16():
+    """A mean near atanh(1 - 1e-7) = 8.3 (actions on the bound) keeps float32 precision under --bf16."""
+    actor = omiga_coda.Actor(n_agents=2, obs_dim=3, act_dim=1, hidden=16, comm=True)
+    with torch.no_grad():
+        actor.mean_log_std.weight.zero_()
+        actor.mean_log_std.bias.copy_(torch.tensor([8.3, -1.0]))
+    with torch.autocast("cpu", torch.bfloat16):
+        mean, log_std = actor(torch.randn(4, 2, 3))
+    assert mean.dtype == torch.float32
+    assert torch.all(mean == torch.tensor(8.3))  # bfloat16 would round it to 8.3125
+
+
 def make_learner(tiny_hck1, comm=True):
     args = omiga_coda.Args(task="hc-k1", dataset=tiny_hck1, comm=comm, hidden=32)
     torch.manual_seed(0)
