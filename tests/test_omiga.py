@@ -61,7 +61,6 @@ def test_log_prob_of_tanh_gaussian():
     torch.testing.assert_close(actor.log_prob(obs, action), expected.sum(-1))
 
 
-
 def test_policy_heads_stay_float32_under_bf16():
     """A mean near atanh(1 - 1e-7) = 8.3 (actions on the bound) keeps float32 precision under --bf16."""
     actor = omiga_coda.Actor(n_agents=2, obs_dim=3, act_dim=1, hidden=16, comm=True)
