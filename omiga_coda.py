@@ -130,7 +130,7 @@ class Actor(nn.Module):
         # atanh(1 - 1e-7) = 8.3, where bfloat16's spacing (0.06) is coarser than the learnt std (~0.04)
         with torch.autocast(h.device.type, enabled=False):
             mean, log_std = self.mean_log_std(F.relu(h).float()).chunk(2, -1)
-        return mean, log_std.clamp(-5, 2)
+        return mean.clamp(-9, 9), log_std.clamp(-5, 2)  # official OMIGA: mean in [-9, 9], log-std in [-5, 2]
 
     def log_prob(self, obs, action):
         """log pi(a | o, m) of data actions, summed over action dimensions: (B, N)."""

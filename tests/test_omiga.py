@@ -73,6 +73,18 @@ def test_policy_heads_stay_float32_under_bf16():
     assert torch.all(mean == torch.tensor(8.3))  # bfloat16 would round it to 8.3125
 
 
+def test_mean_is_clamped_and_its_gradient_stops_beyond_9():
+    """Official OMIGA clamps the mean to [-9, 9]: a data action on the bound cannot pull a larger mean back."""
+    actor = omiga_coda.Actor(n_agents=2, obs_dim=3, act_dim=1, hidden=16, comm=False)
+    with torch.no_grad():
+        actor.mean_log_std.weight.zero_()
+        actor.mean_log_std.bias.copy_(torch.tensor([12.0, -1.0]))
+    obs = torch.randn(4, 2, 3)
+    assert torch.all(actor(obs)[0] == 9.0)
+    actor.log_prob(obs, torch.ones(4, 2, 1)).sum().backward()
+    assert actor.mean_log_std.bias.grad[0] == 0 and actor.mean_log_std.bias.grad[1] != 0
+
+
 def make_learner(tiny_hck1, comm=True):
     args = omiga_coda.Args(task="hc-k1", dataset=tiny_hck1, comm=comm, hidden=32)
     torch.manual_seed(0)
