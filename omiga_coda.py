@@ -115,8 +115,8 @@ class Actor(nn.Module):
         self.register_buffer("agent_ids", torch.eye(n_agents))
         self.encoder = nn.Sequential(nn.Linear(obs_dim + n_agents, hidden), nn.ReLU())  # f
         self.comm = Communication(hidden, message_dim, heads) if comm else None
-        # the policy layer on [e^i, attention output]; its two blocks are separate so that the wide product
-        # keeps the hidden x hidden shape that BLAS is fastest at (no concatenation to hidden + d_k)
+        # the policy layer on [e^i, attention output], written as two blocks W_e e^i + W_m m (the same function
+        # as one layer on the concatenation; each block has PyTorch's default initialisation for its own fan-in)
         self.trunk = nn.Linear(hidden, hidden)
         self.trunk_message = nn.Linear(message_dim, hidden, bias=False) if comm else None
         self.mean_log_std = nn.Linear(hidden, 2 * act_dim)  # the mean and log-std heads side by side
