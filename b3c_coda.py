@@ -196,10 +196,11 @@ def td_target(reward, done, next_q, gamma, critic_clip):
 
 
 def actor_objective(q_policy, q_data, policy_action, data_action, alpha, beta):
-    """Eq. 4 / 7 as a loss: -w Q_tot(s, o, pi(o, m)) + beta sum_i (pi^i(o^i, m) - a^i)^2, batch means,
-    with w = alpha / mean|Q_tot(s, o, a)| held constant. Returns the loss and the BC term."""
+    """Eq. 4 / 7 as a loss: -w Q_tot(s, o, pi(o, m)) + beta BC, with w = alpha / mean|Q_tot(s, o, a)| held
+    constant. The BC term (pi^i(o^i, m) - a^i)^2 is averaged over agents and action dimensions, as the
+    official code computes it: Table 2's alpha values are on that scale. Returns the loss and the BC term."""
     w = alpha / q_data.abs().mean().detach()
-    bc = ((policy_action - data_action) ** 2).sum((1, 2)).mean()
+    bc = ((policy_action - data_action) ** 2).mean()
     return -w * q_policy.mean() + beta * bc, bc
 
 

@@ -35,9 +35,10 @@ def test_actor_objective_by_hand():
     policy = torch.tensor([[[0.5], [0.0]], [[1.0], [-1.0]]])  # (B=2, N=2, act=1)
     actions = torch.tensor([[[0.0], [0.0]], [[0.0], [0.0]]])
     loss, bc = b3c_coda.actor_objective(q_policy, q_data, policy, actions, alpha=4.0, beta=0.5)
-    # w = 4 / 2 = 2; -w mean(Q_pi) = -2 * 3 = -6; BC = mean(0.25, 2.0) = 1.125
-    assert bc.item() == pytest.approx(1.125)
-    assert loss.item() == pytest.approx(-6 + 0.5 * 1.125)
+    # w = 4 / 2 = 2; -w mean(Q_pi) = -2 * 3 = -6; BC = mean over batch, agents and action dimensions of
+    # (0.25, 0, 1, 1) = 0.5625 (the official scale; the sum over agents would give 1.125)
+    assert bc.item() == pytest.approx(0.5625)
+    assert loss.item() == pytest.approx(-6 + 0.5 * 0.5625)
 
 
 def test_messages_carry_other_agents_observations():
