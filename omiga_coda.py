@@ -69,6 +69,8 @@ class Args:
     """soft update rate of the target Q, V and mixer"""
     grad_clip: float = 1.0
     """gradient norm clip"""
+    action_eps: float = 1e-3
+    """data actions are clamped to +-(1 - action_eps) before atanh (official OMIGA: 1e-7; README, Deviations)"""
     hidden: int = 256
     """width of the policy, Q and V layers"""
     mixer_hidden: int = 64
@@ -127,18 +129,18 @@ class Actor(nn.Module):
         if self.comm is not None:
             h = h + self.trunk_message(self.comm(e))  # pi^i(a^i | o^i, m)
         # the heads in float32 even under --bf16: the data's actions on the +-1 bound put the mean near
-        # atanh(1 - 1e-7) = 8.3, where bfloat16's spacing (0.06) is coarser than the learnt std (~0.04)
+        # atanh(1 - action_eps) (3.8 by default), where bfloat16's spacing (0.016) is as coarse as a small std
         with torch.autocast(h.device.type, enabled=False):
             mean, log_std = self.mean_log_std(F.relu(h).float()).chunk(2, -1)
         return mean.clamp(-9, 9), log_std.clamp(-5, 2)  # official OMIGA: mean in [-9, 9], log-std in [-5, 2]
 
-    def log_prob(self, obs, action):
-        """log pi(a | o, m) of data actions, summed over action dimensions: (B, N)."""
+    def log_prob(self, obs, action, action_eps):
+        """log pi(a | o, m) of data actions, summed over action dimensions: (B, N). An action on the +-1 bound
+        is scored as +-(1 - action_eps): its pre-tanh value is atanh(1 - action_eps) (1e-3: 3.8, 1e-7: 8.3)."""
         mean, log_std = self(obs)
-        eps = 1e-7  # official OMIGA: atanh of the action clamped inside (-1, 1)
-        pre_tanh = torch.atanh(action.clamp(-1 + eps, 1 - eps))
-        gaussian = -0.5 * ((pre_tanh - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
-        return (gaussian - torch.log(1 - action.clamp(-1 + eps, 1 - eps) ** 2 + eps)).sum(-1)  # tanh Jacobian
+        action = action.clamp(-1 + action_eps, 1 - action_eps)
+        gaussian = -0.5 * ((torch.atanh(action) - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
+        return (gaussian - torch.log(1 - action ** 2)).sum(-1)  # minus the log of the tanh Jacobian
 
     def act(self, obs):
         """Deterministic action tanh(mean) (evaluation)."""
@@ -250,7 +252,8 @@ class OMIGA:
             w, b = self.mixer(batch["state"])
             q_tot = (w * self.values.agent_q(batch["obs"], batch["action"])).sum(-1) + b
             v = self.values.agent_v(batch["obs"]).float()
-            log_prob = self.actor.log_prob(batch["obs"], batch["action"]).float()  # messages exchanged inside
+            # log pi(a^i | o^i, m): the messages are exchanged inside the actor
+            log_prob = self.actor.log_prob(batch["obs"], batch["action"], self.args.action_eps).float()
         return omiga_losses(q_tot.float(), target_q, w_target.float(), v, target_v_tot.float(), log_prob,
                             batch["reward"], batch["done"], self.args.alpha, self.args.gamma)
 

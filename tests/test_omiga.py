@@ -57,20 +57,32 @@ def test_log_prob_of_tanh_gaussian():
     mean, log_std = actor(obs)
     action = torch.tensor([0.3, -0.5, 0.9, 0.0]).view(4, 1, 1).expand(4, 2, 1)
     u = torch.atanh(action)
-    expected = torch.distributions.Normal(mean, log_std.exp()).log_prob(u) - torch.log(1 - action ** 2 + 1e-7)
-    torch.testing.assert_close(actor.log_prob(obs, action), expected.sum(-1))
+    expected = torch.distributions.Normal(mean, log_std.exp()).log_prob(u) - torch.log(1 - action ** 2)
+    torch.testing.assert_close(actor.log_prob(obs, action, action_eps=1e-3), expected.sum(-1))
+
+
+def test_actions_on_the_bound_are_scored_at_one_minus_action_eps():
+    actor = omiga_coda.Actor(n_agents=2, obs_dim=3, act_dim=1, hidden=16, comm=False)
+    obs = torch.randn(4, 2, 3)
+    mean, log_std = actor(obs)
+    bound = torch.tensor([1.0, -1.0, 1.0, -1.0]).view(4, 1, 1).expand(4, 2, 1)
+    for action_eps in (1e-3, 1e-7):
+        inside = bound * (1 - action_eps)
+        u = torch.atanh(inside)  # +-3.8 for 1e-3, +-8.3 for 1e-7 (official OMIGA)
+        expected = torch.distributions.Normal(mean, log_std.exp()).log_prob(u) - torch.log(1 - inside ** 2)
+        torch.testing.assert_close(actor.log_prob(obs, bound, action_eps), expected.sum(-1))
 
 
 def test_policy_heads_stay_float32_under_bf16():
-    """A mean near atanh(1 - 1e-7) = 8.3 (actions on the bound) keeps float32 precision under --bf16."""
+    """A mean near atanh(1 - 1e-3) = 3.8 (actions on the bound) keeps float32 precision under --bf16."""
     actor = omiga_coda.Actor(n_agents=2, obs_dim=3, act_dim=1, hidden=16, comm=True)
     with torch.no_grad():
         actor.mean_log_std.weight.zero_()
-        actor.mean_log_std.bias.copy_(torch.tensor([8.3, -1.0]))
+        actor.mean_log_std.bias.copy_(torch.tensor([3.8, -1.0]))
     with torch.autocast("cpu", torch.bfloat16):
         mean, log_std = actor(torch.randn(4, 2, 3))
     assert mean.dtype == torch.float32
-    assert torch.all(mean == torch.tensor(8.3))  # bfloat16 would round it to 8.3125
+    assert torch.all(mean == torch.tensor(3.8))  # bfloat16 would round it to 3.796875
 
 
 def test_mean_is_clamped_and_its_gradient_stops_beyond_9():
@@ -81,7 +93,7 @@ def test_mean_is_clamped_and_its_gradient_stops_beyond_9():
         actor.mean_log_std.bias.copy_(torch.tensor([12.0, -1.0]))
     obs = torch.randn(4, 2, 3)
     assert torch.all(actor(obs)[0] == 9.0)
-    actor.log_prob(obs, torch.ones(4, 2, 1)).sum().backward()
+    actor.log_prob(obs, torch.ones(4, 2, 1), action_eps=1e-7).sum().backward()
     assert actor.mean_log_std.bias.grad[0] == 0 and actor.mean_log_std.bias.grad[1] != 0
 
 
@@ -95,7 +107,7 @@ def test_policy_loss_reaches_other_agents_messages_and_never_the_critics(tiny_hc
     learner, buffer = make_learner(tiny_hck1)
     batch = buffer.sample(32)
     obs = batch["obs"].clone().requires_grad_(True)
-    log_prob = learner.actor.log_prob(obs, batch["action"])
+    log_prob = learner.actor.log_prob(obs, batch["action"], learner.args.action_eps)
     (-log_prob[:, 3].mean()).backward()  # agent j = 3's policy loss
     assert obs.grad[:, [0, 1, 2, 4, 5]].abs().sum() > 0  # through agent i's message encoder
     policy_loss, q_loss, v_loss = learner.losses(batch)
