@@ -352,6 +352,8 @@ if __name__ == "__main__":
         raise SystemExit
 
     envs.parse_task(args.task)  # an unknown task fails before any work
+    if not 0 < args.action_eps < 1:
+        raise ValueError(f"--action-eps {args.action_eps}: must lie in (0, 1), e.g. 1e-3 (default) or 1e-7 (official)")
     env_sizes = envs.make(args.task, 1)
     N, obs_dim, act_dim, state_dim = env_sizes.n_agents, env_sizes.obs_dim, env_sizes.act_dim, env_sizes.state_dim
     episodes = args.eval_episodes or (100 if args.task.startswith("pp-") else 32)
@@ -365,7 +367,7 @@ if __name__ == "__main__":
     del dataset
     print(f"dataset {args.task} {'random (benchmark)' if args.benchmark else args.dataset}: {len(buffer.transitions):,} transitions, "
           f"return mean {buffer.return_mean:.1f}, max {buffer.return_max:.1f}")
-    print(f"alpha {args.alpha}")
+    print(f"alpha {args.alpha}, action_eps {args.action_eps}")
     learner = OMIGA(args, N, obs_dim, act_dim, state_dim, device)
 
     if args.benchmark:
