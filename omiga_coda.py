@@ -129,7 +129,7 @@ class Actor(nn.Module):
         if self.comm is not None:
             h = h + self.trunk_message(self.comm(e))  # pi^i(a^i | o^i, m)
         # the heads in float32 even under --bf16: the data's actions on the +-1 bound put the mean near
-        # atanh(1 - action_eps) (3.8 by default), where bfloat16's spacing (0.016) is as coarse as a small std
+        # atanh(1 - action_eps) (3.8 by default), where bfloat16's spacing (0.016) exceeds the smallest std (e^-5)
         with torch.autocast(h.device.type, enabled=False):
             mean, log_std = self.mean_log_std(F.relu(h).float()).chunk(2, -1)
         return mean.clamp(-9, 9), log_std.clamp(-5, 2)  # official OMIGA: mean in [-9, 9], log-std in [-5, 2]
@@ -352,8 +352,9 @@ if __name__ == "__main__":
         raise SystemExit
 
     envs.parse_task(args.task)  # an unknown task fails before any work
-    if not 0 < args.action_eps < 1:
-        raise ValueError(f"--action-eps {args.action_eps}: must lie in (0, 1), e.g. 1e-3 (default) or 1e-7 (official)")
+    if not 1e-7 <= args.action_eps < 1:  # below 1e-7, 1 - action_eps rounds to 1 in float32 and atanh is infinite
+        raise ValueError(f"--action-eps {args.action_eps}: must lie in (0, 1) and be at least 1e-7 (float32 rounds "
+                         f"1 - action_eps to 1 below that), e.g. 1e-3 (default) or 1e-7 (official)")
     env_sizes = envs.make(args.task, 1)
     N, obs_dim, act_dim, state_dim = env_sizes.n_agents, env_sizes.obs_dim, env_sizes.act_dim, env_sizes.state_dim
     episodes = args.eval_episodes or (100 if args.task.startswith("pp-") else 32)

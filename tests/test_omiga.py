@@ -150,8 +150,9 @@ def test_short_run_is_finite_and_reloads(tiny_hck1, tmp_path, comm):
     assert f"return {float(rows[-1]['eval_return_mean']):.1f}" in reload.stdout, reload.stderr
 
 
-def test_bad_action_eps_is_refused_before_any_work(tmp_path):
+@pytest.mark.parametrize("action_eps", ["0", "1e-8"])
+def test_bad_action_eps_is_refused_before_any_work(tmp_path, action_eps):
     result = subprocess.run([sys.executable, os.path.join(ROOT, "omiga_coda.py"), "--task", "hc-k1", "--dataset", "e",
-                             "--action-eps", "0"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
-    assert result.returncode != 0 and "--action-eps 0.0: must lie in (0, 1)" in result.stderr
+                             "--action-eps", action_eps], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert result.returncode != 0 and f"--action-eps {float(action_eps)}: must lie in (0, 1)" in result.stderr
     assert not (tmp_path / "runs").exists()
