@@ -15,6 +15,7 @@ import math
 import os
 import time
 from dataclasses import asdict, dataclass
+from typing import Literal
 
 import numpy as np
 import torch
@@ -88,17 +89,25 @@ class Args:
     """iterations between progress lines and metric rows"""
     dataset_episodes: int | None = None
     """episodes per base quality when the dataset is built (default: data.default_episodes)"""
+    obs_convention: Literal["raw", "omiga"] = "raw"
+    """fully observable tasks: raw (every agent observes the state) or omiga (z-scored concat(state, one_hot(i)),
+    the official codes' observation); published OMIGA files always use omiga"""
+    time_limits_terminal: bool = False
+    """treat every episode end as terminal, time limits included, as the official loaders do (default: bootstrap
+    through time limits)"""
 
 
 # paper Table 2: (alpha, M) of FACMAC+B3C+CODA per task family and dataset
 PAPER_ALPHA_M = {
-    "hop": {"e": (16, 1), "m": (8, 1), "mr": (0.25, 0.1), "me": (1, 1)},  # Table 2's M = 0.1 (the text says 1)
+    # Hopper and Ant medium-replay: the text says M = 1 everywhere except Ant medium-replay, while Table 2 shows
+    # M = 0.1 for Hopper medium-replay and 1 for Ant's; we follow the table in both
+    "hop": {"e": (16, 1), "m": (8, 1), "mr": (0.25, 0.1), "me": (1, 1)},
     "ant": {"e": (1, 1), "m": (1, 1), "mr": (1, 1), "me": (0.5, 1)},
     "hc": {"e": (16, 1), "m": (16, 1), "mr": (16, 1), "me": (16, 1)},
     "hc-k0": {"e": (1, 1), "m1": (1, 1), "m2": (8, 1), "e-m1": (1, 1), "e-m2": (0.5, 1), "m1-m2": (1, 1)},
     "hc-k1": {"e": (1, 1), "m1": (4, 1), "m2": (4, 1), "e-m1": (1, 1), "e-m2": (4, 1), "m1-m2": (8, 1)},
     "sw-k0": {"e": (1, 1), "m1": (1, 1), "m2": (1, 1), "e-m1": (4, 1), "e-m2": (1, 1), "m1-m2": (0.5, 1)},
-    "pp": {"e": (8, 1), "m": (8, 1), "e-m": (8, 1)},  # e-m is not in the table: same as its parts
+    "pp": {"e": (8, 1), "m": (8, 1), "e-m": (8, 1)},  # Table 2's expert, medium1 and expert-medium1
 }
 
 
@@ -135,17 +144,12 @@ class Actor(nn.Module):
         self.register_buffer("agent_ids", torch.eye(n_agents))
         self.encoder = nn.Sequential(nn.Linear(obs_dim + n_agents, hidden), nn.ReLU())  # f
         self.comm = Communication(hidden, message_dim, heads) if comm else None
-        # the policy layer on [e^i, attention output], written as two blocks W_e e^i + W_m m (the same function
-        # as one layer on the concatenation; each block has PyTorch's default initialisation for its own fan-in)
-        self.trunk = nn.Linear(hidden, hidden)
-        self.trunk_message = nn.Linear(message_dim, hidden, bias=False) if comm else None
+        self.trunk = nn.Linear(hidden + (message_dim if comm else 0), hidden)  # one layer on [e^i, attention output]
         self.mean_log_std = nn.Linear(hidden, 2 * act_dim)  # the mean and log-std heads side by side
 
     def forward(self, obs):  # (B, N, obs_dim) -> mean, log_std of the pre-tanh Gaussian, (B, N, act_dim)
         e = self.encoder(torch.cat([obs, self.agent_ids.expand(obs.shape[0], -1, -1)], -1))  # (B, N, hidden)
-        h = self.trunk(e)
-        if self.comm is not None:
-            h = h + self.trunk_message(self.comm(e))  # pi^i(a^i | o^i, m)
+        h = self.trunk(torch.cat([e, self.comm(e)], -1) if self.comm is not None else e)  # pi^i(a^i | o^i, m)
         mean, log_std = self.mean_log_std(F.relu(h)).chunk(2, -1)
         return mean, log_std.clamp(-5, 2)
 
@@ -173,8 +177,12 @@ class Critic(nn.Module):
         self.v = nn.Sequential(nn.Linear(state_dim, embed), nn.ReLU(), nn.Linear(embed, 1))
         self.n_agents, self.embed = n_agents, embed
 
-    def agent_q(self, obs, action):  # (B, N, obs_dim), (B, N, act_dim) -> (B, N)
-        return self.q(torch.cat([obs, action, self.agent_ids.expand(obs.shape[0], -1, -1)], -1)).squeeze(-1)
+    def agent_q(self, obs, action, detached_weights=False):  # (B, N, obs_dim), (B, N, act_dim) -> (B, N)
+        x = torch.cat([obs, action, self.agent_ids.expand(obs.shape[0], -1, -1)], -1)
+        if detached_weights:  # the same network, but gradients reach only its input (the actions)
+            weights = {name: p.detach() for name, p in self.q.named_parameters()}
+            return torch.func.functional_call(self.q, weights, (x,)).squeeze(-1)
+        return self.q(x).squeeze(-1)
 
     def mixing(self, state):  # (B, S) -> the hypernetworks' weights of the mixer for these states
         w1 = self.hyper_w1(state).view(-1, self.n_agents, self.embed)  # no abs: non-monotonic
@@ -182,9 +190,11 @@ class Critic(nn.Module):
 
     @staticmethod
     def mix(q, mixing):  # (B, N) per-agent Q -> Q_tot (B,)
-        w1, b1, w_final, v = mixing
-        hidden = F.elu((q[..., None] * w1).sum(1) + b1)  # (B, embed)
-        return (hidden * w_final).sum(-1) + v
+        # float32 even under --bf16: bfloat16's spacing at Q_tot ~ 300 is 2, about one reward
+        with torch.autocast(q.device.type, enabled=False):
+            w1, b1, w_final, v = (m.float() for m in mixing)
+            hidden = F.elu((q.float()[..., None] * w1).sum(1) + b1)  # (B, embed)
+            return (hidden * w_final).sum(-1) + v
 
     def forward(self, state, obs, action):  # Q_tot(s, o, a), (B,)
         return self.mix(self.agent_q(obs, action), self.mixing(state))
@@ -212,8 +222,9 @@ def soft_update(target: list[torch.Tensor], source: list[torch.Tensor], tau: flo
 
 def evaluate(actor, task, episodes, seed, device, obs_transform=None, bf16=False):
     """Mean and std of the deterministic return over `episodes` episodes run in parallel; one forward
-    pass per step for all environments and agents, messages exchanged every step."""
-    env = envs.make(task, episodes, seed=seed)
+    pass per step for all environments and agents, messages exchanged every step. The environments are
+    seeded apart from every dataset rollout (envs.evaluation_seed)."""
+    env = envs.make(task, episodes, seed=envs.evaluation_seed(seed))
     obs, state = env.reset()
     returns, done = np.zeros(episodes), np.zeros(episodes, bool)
     while not done.all():
@@ -243,40 +254,40 @@ class B3C:
         # fused: one kernel for all parameters (CPU and CUDA), the same update as the loop over tensors
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.learning_rate, fused=True)
         self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=args.learning_rate, fused=True)
+        self.networks = (self.actor, self.critic)  # what the divergence check inspects
         self.target_parameters = list(self.target_critic.parameters())
 
-    def actor_loss(self, batch, alpha):
-        """Eq. 7 on a batch; also returns Q_tot(s, o, a), whose graph the critic loss reuses."""
+    def losses(self, batch):
+        """Eq. 7's actor loss and Eq. 3's critic loss, both from the parameters at the start of the iteration
+        (the official order: a' is drawn before the actor step). Returns them with the BC term, Q_tot(s, o, a)
+        and Q_tot(s, o, pi)."""
+        B = batch["obs"].shape[0]
         with torch.autocast(self.device.type, torch.bfloat16, enabled=self.args.bf16):
+            # one actor pass on o and o': pi(o, m) for Eq. 7 and a' ~ pi(o', m') for Eq. 3's target
+            policy_action, next_action = self.actor.sample(torch.cat([batch["obs"], batch["next_obs"]])).split(B)
             mixing = self.critic.mixing(batch["state"])  # shared by Q_tot(s, o, a) and Q_tot(s, o, pi)
-            q_data = self.critic.mix(self.critic.agent_q(batch["obs"], batch["action"]), mixing).float()  # (B,)
-            policy_action = self.actor.sample(batch["obs"])  # (B, N, act_dim), messages exchanged inside
-            self.critic.q.requires_grad_(False)  # the actor loss moves the actor only
-            q_agents = self.critic.agent_q(batch["obs"], policy_action)
-            self.critic.q.requires_grad_(True)
-            q_policy = self.critic.mix(q_agents, [m.detach() for m in mixing]).float()
-        loss, bc = actor_objective(q_policy, q_data, policy_action.float(), batch["action"], alpha, self.args.beta)
-        return loss, bc, q_data, q_policy
-
-    def critic_loss(self, batch, q_data, critic_clip):
-        """MSE of Q_tot(s, o, a) against the clipped target of Eq. 3, with a' from the current actor."""
-        with torch.no_grad(), torch.autocast(self.device.type, torch.bfloat16, enabled=self.args.bf16):
-            next_action = self.actor.sample(batch["next_obs"])
-            next_q = self.target_critic(batch["next_state"], batch["next_obs"], next_action).float()
-        return F.mse_loss(q_data, td_target(batch["reward"], batch["done"], next_q, self.args.gamma, critic_clip))
+            q_data = self.critic.mix(self.critic.agent_q(batch["obs"], batch["action"]), mixing)  # (B,)
+            # the actor loss moves the actor only: its path into the critic goes through detached weights
+            q_agents = self.critic.agent_q(batch["obs"], policy_action, detached_weights=True)
+            q_policy = self.critic.mix(q_agents, [m.detach() for m in mixing])  # (B,)
+            with torch.no_grad():
+                next_q = self.target_critic(batch["next_state"], batch["next_obs"], next_action)
+        actor_loss, bc = actor_objective(q_policy, q_data, policy_action.float(), batch["action"], self.alpha,
+                                         self.args.beta)
+        target = td_target(batch["reward"], batch["done"], next_q, self.args.gamma, self.critic_clip)
+        return actor_loss, F.mse_loss(q_data, target), bc, q_data, q_policy
 
     def update(self, batch):
-        """One iteration: actor then critic, as the official code. Returns detached metrics."""
-        actor_loss, bc, q_data, q_policy = self.actor_loss(batch, self.alpha)
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        nn.utils.clip_grad_norm_(self.actor_optimizer.param_groups[0]["params"], self.args.grad_clip, foreach=True)
-        self.actor_optimizer.step()
-        critic_loss = self.critic_loss(batch, q_data, self.critic_clip)  # the critic is unchanged so far
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        nn.utils.clip_grad_norm_(self.critic_optimizer.param_groups[0]["params"], self.args.grad_clip, foreach=True)
-        self.critic_optimizer.step()
+        """One iteration: both losses, one backward pass (they reach disjoint parameters), then the actor and
+        the critic steps, each with its own gradient clip. Returns detached metrics."""
+        actor_loss, critic_loss, bc, q_data, q_policy = self.losses(batch)
+        optimizers = (self.actor_optimizer, self.critic_optimizer)
+        for optimizer in optimizers:
+            optimizer.zero_grad(set_to_none=True)
+        (actor_loss + critic_loss).backward()
+        for optimizer in optimizers:
+            nn.utils.clip_grad_norm_(optimizer.param_groups[0]["params"], self.args.grad_clip, foreach=True)
+            optimizer.step()
         soft_update(self.target_parameters, self.critic_optimizer.param_groups[0]["params"], self.args.tau)
         return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(), "bc_loss": bc.detach(),
                 "q_data": q_data.detach().mean(), "q_policy": q_policy.detach().mean()}
@@ -296,6 +307,17 @@ def choose_device(name: str) -> torch.device:
     if name == "cuda" and not torch.cuda.is_available():
         raise ValueError("--device cuda: no CUDA device is available; use --device cpu")
     return torch.device(name)
+
+
+def stop_if_diverged(means: dict, networks, iteration: int, checkpoint_path: str, checkpoint_iteration: int):
+    """Stop the run with one message when a logged loss or a weight is NaN or inf, before anything is saved."""
+    bad = [name for name, value in means.items() if not math.isfinite(value)]
+    if not bad and all(torch.isfinite(p).all() for network in networks for p in network.parameters()):
+        return
+    last = (f"the last good checkpoint is {checkpoint_path} (iteration {checkpoint_iteration})" if checkpoint_iteration
+            else "no checkpoint was written")
+    raise SystemExit(f"training diverged at iteration {iteration}: {', '.join(bad) or 'the weights'} not finite; "
+                     f"{last}. Try a smaller --learning-rate.")
 
 
 def save_atomic(obj, path):
@@ -355,7 +377,7 @@ if __name__ == "__main__":
         actor, saved = load_model(args.eval_only, device)
         task = saved["args"]["task"]
         episodes = args.eval_episodes or (100 if task.startswith("pp-") else 32)
-        mean, std = evaluate(actor, task, episodes, 10_000 + args.seed, device, saved["obs_transform"], args.bf16)
+        mean, std = evaluate(actor, task, episodes, args.seed, device, saved["obs_transform"], args.bf16)
         print(f"{args.eval_only} ({task}): return {mean:.1f} +- {std:.1f} over {episodes} episodes, "
               f"normalised score {mean / saved['dataset_return_mean']:.3f}")
         raise SystemExit
@@ -368,9 +390,11 @@ if __name__ == "__main__":
         dataset = data.random_dataset(args.task, episodes=100, episode_length=1000, seed=args.seed)
     else:
         dataset = data.load(args.task, args.dataset, args.dataset_episodes)
+    if args.obs_convention == "omiga":
+        dataset = data.with_omiga_obs(dataset, args.task)
     obs_transform = dataset.info.get("obs_transform")
-    obs_dim = dataset.obs.shape[-1]  # OMIGA's published convention differs from the environment's
-    buffer = data.ReplayBuffer(dataset, device, seed=args.seed)
+    obs_dim = dataset.obs.shape[-1]  # OMIGA's convention differs from the environment's
+    buffer = data.ReplayBuffer(dataset, device, seed=args.seed, time_limits_terminal=args.time_limits_terminal)
     del dataset
     print(f"dataset {args.task} {'random (benchmark)' if args.benchmark else args.dataset}: {len(buffer.transitions):,} transitions, "
           f"return mean {buffer.return_mean:.1f}, max {buffer.return_max:.1f}")
@@ -407,6 +431,7 @@ if __name__ == "__main__":
                                     "normalized_score", "iterations_per_second"])
 
     start_time, window_start, window, totals = time.time() - seconds_before, time.time(), 0, {}
+    checkpoint_iteration = start_iteration
     for iteration in range(start_iteration + 1, args.iterations + 1):
         metrics = learner.update(buffer.sample(args.batch_size))
         for k, v in metrics.items():
@@ -416,12 +441,13 @@ if __name__ == "__main__":
         if iteration % args.log_every and not evaluating:
             continue
         means = {k: (v / window).item() for k, v in totals.items()}
+        stop_if_diverged(means, learner.networks, iteration, checkpoint_path, checkpoint_iteration)
         speed = window / (time.time() - window_start)
         print(f"iteration {iteration:>8,}  " + "  ".join(f"{k} {v:.4g}" for k, v in means.items()) + f"  {speed:.1f} it/s",
               flush=True)
         row = ["", "", ""]
         if evaluating:
-            mean, std = evaluate(learner.actor, args.task, episodes, 10_000 + args.seed, device, obs_transform, args.bf16)
+            mean, std = evaluate(learner.actor, args.task, episodes, args.seed, device, obs_transform, args.bf16)
             row = [mean, std, mean / buffer.return_mean]  # normalised score: return / dataset mean return
             print(f"iteration {iteration:>8,}  eval return {mean:.1f} +- {std:.1f}  normalised score {row[2]:.3f}",
                   flush=True)
@@ -431,6 +457,7 @@ if __name__ == "__main__":
             save_atomic({"learner": learner.state_dict(), "sampler_rng": buffer.generator.get_state(),
                          "torch_rng": torch.get_rng_state(), "iteration": iteration,
                          "seconds": time.time() - start_time}, checkpoint_path)
+            checkpoint_iteration = iteration
         with open(metrics_path, "a", newline="") as f:
             csv.writer(f).writerow([iteration, round(time.time() - start_time, 1), *(means[k] for k in learner.metrics),
                                     *row, round(speed, 1)])

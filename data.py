@@ -10,8 +10,8 @@ Layout. A dataset is a list of rows; each episode of L steps has L + 1 rows, the
 observation after its final step (no action). A transition is a row that is not such a final row, and
 its next observation is the following row. Per row: state (S,), obs (N, obs_dim), action (N, act_dim),
 team reward, and the end of the episode as two facts, terminated and truncated (a time limit is not a
-terminal). Published files without final rows are loaded with every row a transition whose next row is
-the next one in the file, as their official code reads them.
+terminal). Published files are read as their official loaders read them (load_hdf5): in OMIGA's, a row
+with d = 1 is an episode's final row; in B3C's, every row with a next row is a transition.
 
 Qualities (SPEC 2): e, m, mr, m1, m2 are rolled out of the shipped behaviour policies
 (policies/<task>/<quality>.pt; mr from the series policies/<task>/mr/*.pt); me (OMIGA) is e and m
@@ -233,6 +233,7 @@ def load_npz(path: str) -> Dataset:
         raise
     except Exception as error:  # truncated zip, bad CRC, ...
         raise ValueError(f"{path} is damaged ({type(error).__name__}: {error}); delete it to rebuild it") from error
+    refuse_non_finite(arrays, path)
     return Dataset(**arrays, info=info)
 
 
@@ -312,8 +313,50 @@ def omiga_obs(state: np.ndarray, n_agents: int) -> np.ndarray:
     return (x - x.mean(-1, keepdims=True)) / (x.std(-1, keepdims=True) + 1e-8)
 
 
+def raw_state(z: np.ndarray, n_agents: int) -> np.ndarray:
+    """The state (..., S) back from OMIGA's per-agent vectors z (..., N, S + N), the inverse of omiga_obs.
+
+    Agent 0's vector is (x - mu) / sigma with x = concat(state, one_hot(0)); its id entries hold x = 1 (its own)
+    and x = 0 (agent 1's), so sigma = 1 / (z_own - z_other) and mu = -sigma z_other."""
+    S = z.shape[-1] - n_agents
+    own, other = z[..., 0, S:S + 1], z[..., 0, S + 1:S + 2]
+    sigma = 1 / (own - other)
+    return z[..., 0, :S] * sigma - other * sigma
+
+
+def with_omiga_obs(dataset: Dataset, task: str) -> Dataset:
+    """One of our fully observable datasets in the official convention: every agent observes omiga_obs(state)."""
+    kind, *rest = envs.parse_task(task)
+    if kind == "pp" or rest[1] is not None:
+        raise ValueError(f"the omiga observation convention is for fully observable tasks (hop, ant, hc, sw); "
+                         f"{task!r} is partially observable: use the raw convention")
+    if dataset.info.get("obs_transform") == "omiga":
+        return dataset
+    n_agents = dataset.obs.shape[1]
+    return Dataset(**{name: getattr(dataset, name) for name in FIELDS if name != "obs"},
+                   obs=omiga_obs(dataset.state, n_agents).astype(np.float32),
+                   info=dataset.info | {"obs_transform": "omiga"})
+
+
+def refuse_non_finite(arrays: dict, source: str):
+    """A ValueError naming the first key and row that hold NaN or inf."""
+    for name, x in arrays.items():
+        if np.issubdtype(x.dtype, np.floating):
+            bad = ~np.isfinite(x.reshape(len(x), -1)).all(1)
+            if bad.any():
+                raise ValueError(f"{source}: key {name!r} holds NaN or inf, first in row {int(np.argmax(bad))} "
+                                 f"(of {len(x)}); repair the file or rebuild the dataset")
+
+
 def load_hdf5(path: str, task: str) -> Dataset:
-    """Official OMIGA (consecutive rows, `d` ends episodes) or B3C (one row per episode) HDF5 files."""
+    """Official OMIGA (consecutive rows, `d` ends episodes) or B3C (one row per episode) HDF5 files.
+
+    OMIGA files are read as the official loader reads them: a row with d = 1 is the final observation of its
+    episode (the transition into it is terminal, and none starts from it) and the next row starts a new
+    episode. Their `s` may be OMIGA's per-agent z-scored concat(state, one_hot(i)) (T, N, S + N), as the
+    published files hold: the raw state is recovered exactly (raw_state) for the critics and mixers. A raw
+    `s`, (T, S) or per agent (T, N, S), is read as it is. B3C files: the step with d = 1 ends its episode
+    and is terminal; the steps after it are padding."""
     import h5py
 
     with h5py.File(path, "r") as f:
@@ -321,8 +364,10 @@ def load_hdf5(path: str, task: str) -> Dataset:
         if missing:
             raise ValueError(f"{path}: missing keys {missing}; OMIGA and B3C files hold s, o, a, r, d")
         s, o, a, r, d = (np.asarray(f[k], np.float32) for k in ("s", "o", "a", "r", "d"))
+    refuse_non_finite({"s": s, "o": o, "a": a, "r": r, "d": d}, path)
     env = _sizes(task)
-    if o.ndim == 4:  # B3C: one row per episode, (D, T, ...); its step with d = 1 ends it and is terminal
+    N, S = env.n_agents, env.state_dim
+    if o.ndim == 4:  # B3C: one row per episode, (D, T, ...)
         if s.ndim == 4:
             s = s[:, :, 0]
         d = d.reshape(d.shape[0], -1)
@@ -335,22 +380,31 @@ def load_hdf5(path: str, task: str) -> Dataset:
         fmt = "b3c"
     else:
         fmt = "omiga"
-    if s.ndim == 3:  # OMIGA stores the state per agent: (T, N, S)
-        s = s[:, 0]
+        if s.ndim == 3 and s.shape[1:] == (N, S + N):  # the published per-agent z-scored vectors
+            s = raw_state(s, N)
+        elif s.ndim == 3 and s.shape[1:] == (N, S):  # a raw state repeated per agent
+            s = s[:, 0]
     r, d = r.reshape(-1), d.reshape(-1)
-    for name, x, shape in (("o", o, (env.n_agents,)), ("a", a, (env.n_agents, env.act_dim)), ("s", s, (env.state_dim,))):
+    for name, x, shape in (("o", o, (N,)), ("a", a, (N, env.act_dim)), ("s", s, (S,))):
         if x.shape[1:1 + len(shape)] != shape or len(x) != len(r):
             raise ValueError(f"{path}: key {name!r} has shape {x.shape}, expected ({len(r)}, {', '.join(map(str, shape))}"
-                             f"{', ...' if name == 'o' else ''}) for task {task!r}; is it a file of another task?")
+                             f"{', ...' if name == 'o' else ''}) for task {task!r}"
+                             f"{f' (or ({len(r)}, {N}, {S + N}) in OMIGA convention)' if name == 's' else ''}"
+                             f"; is it a file of another task?")
     info = {"task": task, "source": os.path.basename(path), "format": fmt}
-    if fmt == "omiga" and o.shape[-1] == env.state_dim + env.n_agents:
+    if fmt == "omiga" and o.shape[-1] == S + N:
         info["obs_transform"] = "omiga"  # evaluation must feed omiga_obs(state) to the policy
     elif o.shape[-1] != env.obs_dim:
         raise ValueError(f"{path}: observations have {o.shape[-1]} values per agent; task {task!r} has {env.obs_dim}"
-                         + (f" (or {env.state_dim + env.n_agents} in OMIGA's convention)" if fmt == "omiga" else ""))
+                         + (f" (or {S + N} in OMIGA's convention)" if fmt == "omiga" else ""))
     done = d.astype(bool)
-    return Dataset(state=s, obs=o, action=a, reward=r, terminated=done, truncated=np.zeros_like(done),
-                   last=np.zeros_like(done), info=info)
+    if fmt == "b3c":
+        return Dataset(state=s, obs=o, action=a, reward=r, terminated=done, truncated=np.zeros_like(done),
+                       last=np.zeros_like(done), info=info)
+    terminated = np.append(done[1:], False) & ~done  # the transition into a d = 1 row is terminal
+    keep = ~done[:, None, None]
+    return Dataset(state=s, obs=o, action=a * keep, reward=r * ~done, terminated=terminated,
+                   truncated=np.zeros_like(done), last=done, info=info)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -360,14 +414,21 @@ def load_hdf5(path: str, task: str) -> Dataset:
 class ReplayBuffer:
     """A dataset on the training device, sampled uniformly in batches of transitions.
 
+    `done` is 1 where the next state has no value: a terminal state. By default a time limit is not one,
+    and the target bootstraps through it; time_limits_terminal=True treats every episode end as terminal,
+    as the official OMIGA and B3C loaders do.
+
     All fields of a row sit side by side in one (R, F) tensor, so a batch is two gathers (the rows and
     the rows after them) and every field is a view of those."""
 
-    def __init__(self, dataset: Dataset, device: torch.device | str = "cpu", seed: int = 0):
+    def __init__(self, dataset: Dataset, device: torch.device | str = "cpu", seed: int = 0,
+                 time_limits_terminal: bool = False):
         self.device = torch.device(device)
         R = len(dataset.reward)
+        # done masks the bootstrap: at a true terminal only, or (the official loaders) at every episode end
+        done = dataset.terminated | dataset.truncated if time_limits_terminal else dataset.terminated
         fields = {"state": dataset.state, "obs": dataset.obs, "action": dataset.action,
-                  "reward": dataset.reward, "done": dataset.terminated}
+                  "reward": dataset.reward, "done": done}
         self.shapes = {name: x.shape[1:] for name, x in fields.items()}
         columns = [torch.as_tensor(np.asarray(x, np.float32).reshape(R, -1)) for x in fields.values()]
         self.rows = torch.cat(columns, 1).to(self.device)  # (R, F)

@@ -193,7 +193,7 @@ class MaMuJoCo:
 
     episode_limit = 1000
 
-    def __init__(self, robot: Robot, k: int | None, num_envs: int, seed: int):
+    def __init__(self, robot: Robot, k: int | None, num_envs: int, seed: int | np.random.SeedSequence):
         import gymnasium as gym  # imported here so predator-prey needs no MuJoCo
 
         kwargs = {}
@@ -218,7 +218,8 @@ class MaMuJoCo:
         # (N, act_dim) actuator indices per agent
         self.action_index = np.array([[robot.joints[name].actuator for name in agent] for agent in robot.agents])
         self.act_dim = self.action_index.shape[1]
-        self.seeds = [int(s) for s in np.random.SeedSequence(seed).generate_state(num_envs)]
+        sequence = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        self.seeds = [int(s) for s in sequence.generate_state(num_envs)]
         self.returns = np.zeros(num_envs)
         self.lengths = np.zeros(num_envs, dtype=np.int64)
 
@@ -273,7 +274,7 @@ class PredatorPrey:
     max_speed = np.array([1.0] * 3 + [1.3])  # movable entities only
     predator_accel, capture_reward, prey_samples = 3.0, 10.0, 100
 
-    def __init__(self, view_radius: float, num_envs: int, seed: int):
+    def __init__(self, view_radius: float, num_envs: int, seed: int | np.random.SeedSequence):
         self.view_radius, self.num_envs = view_radius, num_envs
         self.rng = np.random.default_rng(seed)
         self.pos = np.zeros((num_envs, 6, 2))
@@ -379,7 +380,14 @@ def parse_task(task: str):
                      f"the general forms are {TASK_PATTERNS} with robot in {sorted(ROBOTS)}")
 
 
-def make(task: str, num_envs: int = 1, seed: int = 0):
+def evaluation_seed(seed: int) -> np.random.SeedSequence:
+    """The seed of the evaluation environments of training seed `seed`. Dataset rollouts seed their
+    environments with plain integers; a spawn key puts evaluation in a namespace no integer reaches, so
+    no evaluation episode starts where a dataset episode did."""
+    return np.random.SeedSequence(seed, spawn_key=(1,))
+
+
+def make(task: str, num_envs: int = 1, seed: int | np.random.SeedSequence = 0):
     """E environments of `task` stepping together; the same seed and actions give the same trajectory."""
     if num_envs < 1:
         raise ValueError(f"num_envs must be at least 1, got {num_envs}")

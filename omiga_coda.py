@@ -16,6 +16,7 @@ import math
 import os
 import time
 from dataclasses import asdict, dataclass
+from typing import Literal
 
 import numpy as np
 import torch
@@ -87,6 +88,12 @@ class Args:
     """iterations between progress lines and metric rows"""
     dataset_episodes: int | None = None
     """episodes per base quality when the dataset is built (default: data.default_episodes)"""
+    obs_convention: Literal["raw", "omiga"] = "raw"
+    """fully observable tasks: raw (every agent observes the state) or omiga (z-scored concat(state, one_hot(i)),
+    the official codes' observation); published OMIGA files always use omiga"""
+    time_limits_terminal: bool = False
+    """treat every episode end as terminal, time limits included, as the official loaders do (default: bootstrap
+    through time limits)"""
 
 
 class Communication(nn.Module):
@@ -117,17 +124,12 @@ class Actor(nn.Module):
         self.register_buffer("agent_ids", torch.eye(n_agents))
         self.encoder = nn.Sequential(nn.Linear(obs_dim + n_agents, hidden), nn.ReLU())  # f
         self.comm = Communication(hidden, message_dim, heads) if comm else None
-        # the policy layer on [e^i, attention output], written as two blocks W_e e^i + W_m m (the same function
-        # as one layer on the concatenation; each block has PyTorch's default initialisation for its own fan-in)
-        self.trunk = nn.Linear(hidden, hidden)
-        self.trunk_message = nn.Linear(message_dim, hidden, bias=False) if comm else None
+        self.trunk = nn.Linear(hidden + (message_dim if comm else 0), hidden)  # one layer on [e^i, attention output]
         self.mean_log_std = nn.Linear(hidden, 2 * act_dim)  # the mean and log-std heads side by side
 
     def forward(self, obs):  # (B, N, obs_dim) -> mean, log_std of the pre-tanh Gaussian, (B, N, act_dim)
         e = self.encoder(torch.cat([obs, self.agent_ids.expand(obs.shape[0], -1, -1)], -1))  # (B, N, hidden)
-        h = self.trunk(e)
-        if self.comm is not None:
-            h = h + self.trunk_message(self.comm(e))  # pi^i(a^i | o^i, m)
+        h = self.trunk(torch.cat([e, self.comm(e)], -1) if self.comm is not None else e)  # pi^i(a^i | o^i, m)
         # the heads in float32 even under --bf16: the data's actions on the +-1 bound put the mean near
         # atanh(1 - action_eps) (3.8 by default), where bfloat16's spacing (0.016) exceeds the smallest std (e^-5)
         with torch.autocast(h.device.type, enabled=False):
@@ -202,8 +204,9 @@ def soft_update(target: list[torch.Tensor], source: list[torch.Tensor], tau: flo
 
 def evaluate(actor, task, episodes, seed, device, obs_transform=None, bf16=False):
     """Mean and std of the deterministic return over `episodes` episodes run in parallel; one forward
-    pass per step for all environments and agents, messages exchanged every step."""
-    env = envs.make(task, episodes, seed=seed)
+    pass per step for all environments and agents, messages exchanged every step. The environments are
+    seeded apart from every dataset rollout (envs.evaluation_seed)."""
+    env = envs.make(task, episodes, seed=envs.evaluation_seed(seed))
     obs, state = env.reset()
     returns, done = np.zeros(episodes), np.zeros(episodes, bool)
     while not done.all():
@@ -239,6 +242,7 @@ class OMIGA:
         self.actor_optimizer = adam(self.actor.parameters())
         self.q_optimizer = adam([*self.values.q.parameters(), *self.mixer.parameters()])
         self.v_optimizer = adam(self.values.v.parameters())
+        self.networks = (self.actor, self.values, self.mixer)  # what the divergence check inspects
         self.target_parameters = [*self.target_values.parameters(), *self.target_mixer.parameters()]
         self.source_parameters = [*self.values.parameters(), *self.mixer.parameters()]
 
@@ -248,13 +252,15 @@ class OMIGA:
                 w_target, _ = self.target_mixer(batch["state"])
                 target_q = self.target_values.agent_q(batch["obs"], batch["action"]).float()
                 next_w, next_b = self.target_mixer(batch["next_state"])
-                target_v_tot = (next_w * self.target_values.agent_v(batch["next_obs"])).sum(-1) + next_b
+                next_v = self.target_values.agent_v(batch["next_obs"])
+                target_v_tot = (next_w.float() * next_v.float()).sum(-1) + next_b.float()  # sum_i w'_i V'_i + b'
             w, b = self.mixer(batch["state"])
-            q_tot = (w * self.values.agent_q(batch["obs"], batch["action"])).sum(-1) + b
+            # Q_tot = sum_i w_i Q_i + b, mixed in float32 even under --bf16 (bfloat16's spacing at 300 is 2)
+            q_tot = (w.float() * self.values.agent_q(batch["obs"], batch["action"]).float()).sum(-1) + b.float()
             v = self.values.agent_v(batch["obs"]).float()
             # log pi(a^i | o^i, m): the messages are exchanged inside the actor
             log_prob = self.actor.log_prob(batch["obs"], batch["action"], self.args.action_eps).float()
-        return omiga_losses(q_tot.float(), target_q, w_target.float(), v, target_v_tot.float(), log_prob,
+        return omiga_losses(q_tot, target_q, w_target.float(), v, target_v_tot, log_prob,
                             batch["reward"], batch["done"], self.args.alpha, self.args.gamma)
 
     def update(self, batch):
@@ -287,6 +293,17 @@ def choose_device(name: str) -> torch.device:
     if name == "cuda" and not torch.cuda.is_available():
         raise ValueError("--device cuda: no CUDA device is available; use --device cpu")
     return torch.device(name)
+
+
+def stop_if_diverged(means: dict, networks, iteration: int, checkpoint_path: str, checkpoint_iteration: int):
+    """Stop the run with one message when a logged loss or a weight is NaN or inf, before anything is saved."""
+    bad = [name for name, value in means.items() if not math.isfinite(value)]
+    if not bad and all(torch.isfinite(p).all() for network in networks for p in network.parameters()):
+        return
+    last = (f"the last good checkpoint is {checkpoint_path} (iteration {checkpoint_iteration})" if checkpoint_iteration
+            else "no checkpoint was written")
+    raise SystemExit(f"training diverged at iteration {iteration}: {', '.join(bad) or 'the weights'} not finite; "
+                     f"{last}. Try a smaller --learning-rate.")
 
 
 def save_atomic(obj, path):
@@ -346,7 +363,7 @@ if __name__ == "__main__":
         actor, saved = load_model(args.eval_only, device)
         task = saved["args"]["task"]
         episodes = args.eval_episodes or (100 if task.startswith("pp-") else 32)
-        mean, std = evaluate(actor, task, episodes, 10_000 + args.seed, device, saved["obs_transform"], args.bf16)
+        mean, std = evaluate(actor, task, episodes, args.seed, device, saved["obs_transform"], args.bf16)
         print(f"{args.eval_only} ({task}): return {mean:.1f} +- {std:.1f} over {episodes} episodes, "
               f"normalised score {mean / saved['dataset_return_mean']:.3f}")
         raise SystemExit
@@ -362,9 +379,11 @@ if __name__ == "__main__":
         dataset = data.random_dataset(args.task, episodes=100, episode_length=1000, seed=args.seed)
     else:
         dataset = data.load(args.task, args.dataset, args.dataset_episodes)
+    if args.obs_convention == "omiga":
+        dataset = data.with_omiga_obs(dataset, args.task)
     obs_transform = dataset.info.get("obs_transform")
-    obs_dim = dataset.obs.shape[-1]  # OMIGA's published convention differs from the environment's
-    buffer = data.ReplayBuffer(dataset, device, seed=args.seed)
+    obs_dim = dataset.obs.shape[-1]  # OMIGA's convention differs from the environment's
+    buffer = data.ReplayBuffer(dataset, device, seed=args.seed, time_limits_terminal=args.time_limits_terminal)
     del dataset
     print(f"dataset {args.task} {'random (benchmark)' if args.benchmark else args.dataset}: {len(buffer.transitions):,} transitions, "
           f"return mean {buffer.return_mean:.1f}, max {buffer.return_max:.1f}")
@@ -397,6 +416,7 @@ if __name__ == "__main__":
                                     "normalized_score", "iterations_per_second"])
 
     start_time, window_start, window, totals = time.time() - seconds_before, time.time(), 0, {}
+    checkpoint_iteration = start_iteration
     for iteration in range(start_iteration + 1, args.iterations + 1):
         metrics = learner.update(buffer.sample(args.batch_size))
         for k, v in metrics.items():
@@ -406,12 +426,13 @@ if __name__ == "__main__":
         if iteration % args.log_every and not evaluating:
             continue
         means = {k: (v / window).item() for k, v in totals.items()}
+        stop_if_diverged(means, learner.networks, iteration, checkpoint_path, checkpoint_iteration)
         speed = window / (time.time() - window_start)
         print(f"iteration {iteration:>8,}  " + "  ".join(f"{k} {v:.4g}" for k, v in means.items()) + f"  {speed:.1f} it/s",
               flush=True)
         row = ["", "", ""]
         if evaluating:
-            mean, std = evaluate(learner.actor, args.task, episodes, 10_000 + args.seed, device, obs_transform, args.bf16)
+            mean, std = evaluate(learner.actor, args.task, episodes, args.seed, device, obs_transform, args.bf16)
             row = [mean, std, mean / buffer.return_mean]  # normalised score: return / dataset mean return
             print(f"iteration {iteration:>8,}  eval return {mean:.1f} +- {std:.1f}  normalised score {row[2]:.3f}",
                   flush=True)
@@ -421,6 +442,7 @@ if __name__ == "__main__":
             save_atomic({"learner": learner.state_dict(), "sampler_rng": buffer.generator.get_state(),
                          "torch_rng": torch.get_rng_state(), "iteration": iteration,
                          "seconds": time.time() - start_time}, checkpoint_path)
+            checkpoint_iteration = iteration
         with open(metrics_path, "a", newline="") as f:
             csv.writer(f).writerow([iteration, round(time.time() - start_time, 1), *(means[k] for k in learner.metrics),
                                     *row, round(speed, 1)])

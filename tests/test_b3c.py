@@ -72,32 +72,70 @@ def make_learner(tiny_hck1, comm=True):
 
 def test_critic_gets_no_gradient_from_messages_and_actor_loss_moves_only_the_actor(tiny_hck1):
     learner, buffer = make_learner(tiny_hck1)
-    batch = buffer.sample(16)
-    actor_loss, _, q_data, _ = learner.actor_loss(batch, alpha=1.0)
+    actor_loss, critic_loss, *_ = learner.losses(buffer.sample(16))
     actor_loss.backward(retain_graph=True)
-    assert all(p.grad is None for p in learner.critic.parameters())
+    assert all(p.grad is None for p in learner.critic.parameters())  # detached weights on the policy path
     assert learner.actor.comm.message.weight.grad.abs().sum() > 0
     learner.actor.zero_grad(set_to_none=True)
-    learner.critic_loss(batch, q_data, critic_clip=1e9).backward()
+    critic_loss.backward()
     assert all(p.grad is None for p in learner.actor.parameters())  # messages never reach the critic
     assert all(p.grad is not None for p in learner.critic.parameters())
 
 
-def test_update_matches_its_parts(tiny_hck1):
-    """The critic loss of update() equals MSE against the hand-written target with the same sampled a'."""
+def test_critic_loss_is_eq3_with_a_prime_from_the_same_actor_pass(tiny_hck1):
+    """The critic loss equals the MSE against the hand-written clipped target, with a' drawn in the actor
+    pass that also gives pi(o, m), before any step."""
     learner, buffer = make_learner(tiny_hck1)
     batch = buffer.sample(8)
     torch.manual_seed(1)
-    _, _, q_data, _ = learner.actor_loss(batch, 1.0)
     with torch.no_grad():
-        next_action = learner.actor.sample(batch["next_obs"])
+        next_action = learner.actor.sample(torch.cat([batch["obs"], batch["next_obs"]]))[8:]
         next_q = learner.target_critic(batch["next_state"], batch["next_obs"], next_action)
-    clip = float(next_q.median())
-    y = batch["reward"] + 0.99 * (1 - batch["done"]) * torch.minimum(next_q, torch.tensor(clip))
+        q_data = learner.critic(batch["state"], batch["obs"], batch["action"])
+    learner.critic_clip = float(next_q.median())
+    y = batch["reward"] + 0.99 * (1 - batch["done"]) * torch.minimum(next_q, torch.tensor(learner.critic_clip))
     torch.manual_seed(1)
-    learner.actor.sample(batch["obs"])  # same random stream as inside actor_loss
-    loss = learner.critic_loss(batch, q_data, clip)
-    assert loss.item() == pytest.approx(((q_data - y) ** 2).mean().item(), rel=1e-5)
+    critic_loss = learner.losses(batch)[1]
+    assert critic_loss.item() == pytest.approx(((q_data - y) ** 2).mean().item(), rel=1e-5)
+
+
+def two_step_update(learner, batch):
+    """The official iteration written out step by step: a' drawn first; the actor's gradient of Eq. 7 alone,
+    clipped, and its step; then the critic's loss against the target from that a', clipped, its step."""
+    B = batch["obs"].shape[0]
+    actions = learner.actor.sample(torch.cat([batch["obs"], batch["next_obs"]]))
+    policy_action, next_action = actions[:B], actions[B:].detach()
+    with torch.no_grad():
+        next_q = learner.target_critic(batch["next_state"], batch["next_obs"], next_action)
+    q_data = learner.critic(batch["state"], batch["obs"], batch["action"])
+    q_policy = learner.critic(batch["state"], batch["obs"], policy_action)
+    actor_loss, _ = b3c_coda.actor_objective(q_policy, q_data, policy_action, batch["action"], learner.alpha, 1.0)
+    actor_parameters = list(learner.actor.parameters())
+    for p, g in zip(actor_parameters, torch.autograd.grad(actor_loss, actor_parameters)):
+        p.grad = g
+    torch.nn.utils.clip_grad_norm_(actor_parameters, 1.0)
+    learner.actor_optimizer.step()
+    y = b3c_coda.td_target(batch["reward"], batch["done"], next_q, 0.99, learner.critic_clip)
+    learner.critic_optimizer.zero_grad()
+    torch.nn.functional.mse_loss(q_data, y).backward()
+    torch.nn.utils.clip_grad_norm_(list(learner.critic.parameters()), 1.0)
+    learner.critic_optimizer.step()
+    b3c_coda.soft_update(learner.target_parameters, list(learner.critic.parameters()), 0.005)
+
+
+def test_one_iteration_equals_the_two_step_form(tiny_hck1):
+    one_pass, buffer = make_learner(tiny_hck1)
+    two_steps, _ = make_learner(tiny_hck1)
+    one_pass.critic_clip = two_steps.critic_clip = 30.0  # binds for some of the batch
+    for _ in range(3):
+        batch = buffer.sample(32)
+        torch.manual_seed(5)
+        one_pass.update(batch)
+        torch.manual_seed(5)
+        two_step_update(two_steps, batch)
+    for name in ("actor", "critic", "target_critic"):
+        for (key, a), b in zip(getattr(one_pass, name).state_dict().items(), getattr(two_steps, name).state_dict().values()):
+            torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6, msg=f"{name}.{key}")
 
 
 def read_metrics(run_dir):

@@ -124,7 +124,7 @@ def test_policy_loss_reaches_other_agents_messages_and_never_the_critics(tiny_hc
 
 def test_no_comm_has_no_communication_parameters():
     actor = omiga_coda.Actor(6, 4, 1, 64, comm=False)
-    assert actor.comm is None and actor.trunk_message is None
+    assert actor.comm is None and actor.trunk.in_features == 64
     assert not [n for n, _ in actor.named_parameters() if "comm" in n or "message" in n]
 
 
