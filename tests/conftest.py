@@ -3,6 +3,8 @@
 import os
 import sys
 
+import h5py
+import numpy as np
 import pytest
 import torch
 
@@ -59,3 +61,24 @@ def assert_reload_gives_identical_actions(module, learner, buffer, path):
     actor, saved = module.load_model(path, torch.device("cpu"))
     obs = torch.randn(7, 6, 4)
     assert saved["iteration"] == 3 and torch.equal(actor.act(obs), learner.actor.act(obs))
+
+
+def write_omiga(path, T=30, n_agents=6, state_dim=17, act_dim=1, drop=None, obs_width=None, form="published"):
+    """An OMIGA-layout file of hc: the published form holds s and o both as omiga_obs(state), (T, N, S + N);
+    the raw form holds the state (T, S) and the raw observations (T, N, S). d = 1 on rows 9 and 29."""
+    rng = np.random.default_rng(0)
+    state = rng.normal(size=(T, state_dim)).astype(np.float32) * 3 + 1
+    if form == "published":
+        s = o = data.omiga_obs(state, n_agents)
+    else:
+        s, o = state, np.repeat(state[:, None], n_agents, 1)
+    if obs_width:
+        o = rng.normal(size=(T, n_agents, obs_width))
+    fields = {"s": s, "o": o, "a": rng.uniform(-1, 1, (T, n_agents, act_dim)), "r": rng.normal(size=(T, 1)),
+              "d": np.zeros((T, 1))}
+    fields["d"][[9, 29]] = 1
+    with h5py.File(path, "w") as f:
+        for k, v in fields.items():
+            if k != drop:
+                f[k] = v
+    return fields, state

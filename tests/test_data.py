@@ -8,6 +8,7 @@ import pytest
 import torch
 
 import data
+from conftest import write_omiga
 
 
 def test_rollout_layout_and_next_observation(policy_dir):
@@ -111,33 +112,61 @@ def test_replay_buffer_batches(tiny_hck1):
     assert buffer.return_max == pytest.approx(d.episode_returns().max())
 
 
-def write_omiga(path, T=30, n_agents=6, state_dim=17, obs_dim=23, act_dim=1, drop=None, obs_width=None):
-    rng = np.random.default_rng(0)
-    fields = {"s": rng.normal(size=(T, n_agents, state_dim)), "o": rng.normal(size=(T, n_agents, obs_width or obs_dim)),
-              "a": rng.uniform(-1, 1, (T, n_agents, act_dim)), "r": rng.normal(size=(T, 1)), "d": np.zeros((T, 1))}
-    fields["d"][[9, 29]] = 1
-    with h5py.File(path, "w") as f:
-        for k, v in fields.items():
-            if k != drop:
-                f[k] = v
-    return fields
-
-
-def test_omiga_hdf5(tmp_path):
+@pytest.mark.parametrize("form", ["published", "raw"])
+def test_omiga_hdf5(tmp_path, form):
     path = str(tmp_path / "HalfCheetah-v2-6x1-expert.hdf5")
-    fields = write_omiga(path)
+    fields, state = write_omiga(path, form=form)
     d = data.load("hc", path)
-    assert d.info["obs_transform"] == "omiga" and d.obs.shape == (30, 6, 23) and d.state.shape == (30, 17)
-    np.testing.assert_allclose(d.episode_returns(), [fields["r"][:10].sum(), fields["r"][10:].sum()], rtol=1e-5)
-    assert list(d.transitions) == list(range(29))  # next observation is the next row, as OMIGA reads it
+    np.testing.assert_allclose(d.state, state, rtol=1e-5, atol=1e-5)  # the raw state, recovered from z-scores
+    assert d.obs.shape == ((30, 6, 23) if form == "published" else (30, 6, 17))
+    assert d.info.get("obs_transform") == ("omiga" if form == "published" else None)
+    # as the official loader reads them: a row with d = 1 is its episode's final row, the transition into it
+    # is terminal, and the next row starts the next episode
+    assert list(d.transitions) == list(range(9)) + list(range(10, 29))
+    assert np.flatnonzero(d.terminated).tolist() == [8, 28] and np.flatnonzero(d.last).tolist() == [9, 29]
+    np.testing.assert_allclose(d.episode_returns(), [fields["r"][:9].sum(), fields["r"][10:29].sum()], rtol=1e-5)
 
 
-def test_omiga_observation_transform():
-    state = np.random.default_rng(0).normal(size=(5, 17)).astype(np.float32)
-    obs = data.omiga_obs(state, 6)
-    assert obs.shape == (5, 6, 23)
-    x = np.concatenate([state[0], np.eye(6)[2]])
-    np.testing.assert_allclose(obs[0, 2], (x - x.mean()) / x.std(), rtol=1e-5, atol=1e-6)
+def test_raw_state_inverts_the_omiga_observation():
+    state = np.random.default_rng(1).normal(size=(5, 11)).astype(np.float32) * 5
+    np.testing.assert_allclose(data.raw_state(data.omiga_obs(state, 3), 3), state, rtol=1e-5, atol=1e-5)
+
+
+def test_omiga_convention_on_our_datasets(cached):
+    d = data.load("hop", "e", episodes=2)
+    converted = data.with_omiga_obs(d, "hop")
+    assert converted.info["obs_transform"] == "omiga" and converted.obs.shape[1:] == (3, 14)
+    np.testing.assert_array_equal(converted.obs, data.omiga_obs(d.state, 3))
+    np.testing.assert_array_equal(converted.state, d.state)
+    with pytest.raises(ValueError, match="fully observable tasks"):
+        data.with_omiga_obs(data.load("hc-k1", "e", episodes=2), "hc-k1")
+
+
+def test_time_limits_terminal_masks_every_episode_end():
+    d = data.random_dataset("hc-k1", episodes=3, episode_length=20)
+    rows = torch.as_tensor(d.transitions)
+    for flag, expected in ((False, d.terminated), (True, d.terminated | d.truncated)):
+        buffer = data.ReplayBuffer(d, time_limits_terminal=flag)
+        done = buffer.rows[rows, buffer.slices["done"]].squeeze(-1)
+        np.testing.assert_array_equal(done.numpy(), expected[d.transitions])
+    assert d.truncated[d.transitions].sum() == 3 and not d.terminated.any()
+
+
+def test_non_finite_values_are_refused_with_key_and_row(tmp_path, tiny_hck1):
+    d = data.load_npz(tiny_hck1)
+    d.reward[5] = np.nan
+    path = str(tmp_path / "nan.npz")
+    data.save(d, path)
+    with pytest.raises(ValueError, match=r"key 'reward' holds NaN or inf, first in row 5 "):
+        data.load("hc-k1", path)
+    fields, _ = write_omiga(str(tmp_path / "inf.hdf5"))
+    fields["o"] = fields["o"].copy()  # the published form's s and o are one array
+    fields["o"][7, 2, 0] = np.inf
+    with h5py.File(tmp_path / "inf.hdf5", "w") as f:
+        for k, v in fields.items():
+            f[k] = v
+    with pytest.raises(ValueError, match=r"key 'o' holds NaN or inf, first in row 7 "):
+        data.load("hc", str(tmp_path / "inf.hdf5"))
 
 
 def test_b3c_hdf5(tmp_path):

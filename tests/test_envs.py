@@ -1,5 +1,7 @@
 """Behaviour of envs.py: observation layouts, action maps, determinism, predator-prey mechanics, errors."""
 
+import os
+
 import mujoco
 import numpy as np
 import pytest
@@ -104,6 +106,31 @@ def test_same_seed_same_trajectory(task):
         runs.append(trajectory)
     assert all(np.array_equal(a, b) for a, b in zip(runs[0], runs[1]))
     assert not all(np.array_equal(a, b) for a, b in zip(runs[0], runs[2]))
+
+
+def first_states(task, seeds, num_envs):
+    states = []
+    for seed in seeds:
+        env = envs.make(task, num_envs, seed=seed)
+        states.append(env.reset()[1])
+        env.close()
+    return {row.tobytes() for row in np.concatenate(states)}
+
+
+@pytest.mark.parametrize("task", ["hc", "hop", "pp-0.5"])
+def test_evaluation_never_starts_where_a_dataset_episode_starts(task):
+    """data.rollout seeds policy p of a series with seed + 1000 p, one stream per environment: 50 robots (1000
+    predator-prey worlds). No evaluation environment of seeds 0-2 starts in a state those rollouts start in."""
+    import data
+
+    series = max(len(data.policy_paths(task, quality)) for quality in ("e", "m", "mr") if
+                 os.path.exists(os.path.join(data.POLICY_DIR, task, quality if quality == "mr" else f"{quality}.pt")))
+    rollouts, evaluations = (1000, 100) if task == "pp-0.5" else (50, 32)
+    dataset_starts = first_states(task, [1000 * p for p in range(series)], rollouts)
+    evaluation = first_states(task, [envs.evaluation_seed(seed) for seed in range(3)], evaluations)
+    assert not evaluation & dataset_starts
+    if task == "hc":  # integer evaluation seeds 10000 + seed would start where medium-replay policy 11 did
+        assert first_states(task, [10_000], evaluations) & dataset_starts
 
 
 def test_time_limit_truncates_and_resets():

@@ -8,6 +8,9 @@ import subprocess
 import sys
 
 import pytest
+import torch
+
+from conftest import write_omiga
 
 import b3c_coda
 import omiga_coda
@@ -15,8 +18,8 @@ import omiga_coda
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-@pytest.mark.parametrize("name", ["Communication", "soft_update", "evaluate", "choose_device", "save_atomic",
-                                  "keep_log_rows_up_to", "save_model", "load_model", "benchmark"])
+@pytest.mark.parametrize("name", ["Communication", "soft_update", "evaluate", "choose_device", "stop_if_diverged",
+                                  "save_atomic", "keep_log_rows_up_to", "save_model", "load_model", "benchmark"])
 def test_pieces_in_both_files_are_the_same_code(name):
     assert inspect.getsource(getattr(b3c_coda, name)) == inspect.getsource(getattr(omiga_coda, name))
 
@@ -38,3 +41,45 @@ def test_resumed_run_equals_uninterrupted_run(tiny_hck1, tmp_path, script, loss)
     resumed = train("stopped", "--iterations", "80", "--resume")
     assert [row["iteration"] for row in resumed] == ["20", "40", "60", "80"]
     assert resumed == uninterrupted and float(resumed[-1][loss]) > 0
+
+
+def run(script, *args, cwd):
+    return subprocess.run([sys.executable, os.path.join(ROOT, script), *args, "--threads", "1"], cwd=cwd,
+                          capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.parametrize("script", ["b3c_coda.py", "omiga_coda.py"])
+def test_divergence_stops_the_run_with_one_message_and_saves_nothing(tiny_hck1, tmp_path, script):
+    result = run(script, "--task", "hc-k1", "--dataset", tiny_hck1, "--learning-rate", "1e6", "--iterations", "100",
+                 "--log-every", "10", "--eval-every", "10", "--eval-episodes", "1", "--hidden", "32", "--run-name", "d",
+                 cwd=tmp_path)
+    assert result.returncode != 0 and "Traceback" not in result.stderr
+    assert "training diverged at iteration 10:" in result.stderr and "not finite" in result.stderr
+    assert not (tmp_path / "runs" / "d" / "model.pt").exists() and not (tmp_path / "runs" / "d" / "checkpoint.pt").exists()
+
+
+def test_divergence_message_names_the_last_good_checkpoint():
+    import b3c_coda
+
+    network = torch.nn.Linear(2, 2)
+    b3c_coda.stop_if_diverged({"critic_loss": 1.0}, [network], 30, "runs/r/checkpoint.pt", 20)  # all finite: goes on
+    with pytest.raises(SystemExit, match=r"iteration 30: critic_loss not finite; the last good checkpoint is "
+                                         r"runs/r/checkpoint.pt \(iteration 20\)"):
+        b3c_coda.stop_if_diverged({"critic_loss": float("nan"), "bc_loss": 0.1}, [network], 30, "runs/r/checkpoint.pt", 20)
+    with torch.no_grad():
+        network.weight[0, 0] = float("inf")  # the last step of a window can break the weights before any loss shows it
+    with pytest.raises(SystemExit, match="the weights not finite"):
+        b3c_coda.stop_if_diverged({"critic_loss": 1.0}, [network], 30, "runs/r/checkpoint.pt", 20)
+
+
+@pytest.mark.parametrize("script", ["b3c_coda.py", "omiga_coda.py"])
+def test_trains_on_a_published_omiga_file(tmp_path, script):
+    """A file as OMIGA publishes it (s and o both per-agent z-scored, (T, 6, 23)) trains from the command line,
+    and evaluation feeds the policies the same convention."""
+    path = str(tmp_path / "HalfCheetah-v2-6x1-expert.hdf5")
+    write_omiga(path, T=300)
+    result = run(script, "--task", "hc", "--dataset", path, "--iterations", "20", "--log-every", "10",
+                 "--eval-every", "20", "--eval-episodes", "1", "--hidden", "32", "--run-name", "p", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "eval return" in result.stdout
+    assert torch.load(tmp_path / "runs" / "p" / "model.pt", weights_only=False)["obs_transform"] == "omiga"
