@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 import envs
+import mappo
 
 MIXTURES = {"me": (("e", "m"), 1.0), "e-m1": (("e", "m1"), 0.5), "e-m2": (("e", "m2"), 0.5),
             "m1-m2": (("m1", "m2"), 0.5), "e-m": (("e", "m"), 0.5)}
@@ -118,18 +119,6 @@ def concatenate(parts: list[Dataset], info: dict) -> Dataset:
 # behaviour policies and rollouts
 
 
-def load_policy(path: str):
-    """A behaviour policy written by mappo.py: (actor, snapshot dict)."""
-    from mappo import Actor  # the exact network that trained it
-
-    snapshot = torch.load(path, weights_only=False)
-    shapes = snapshot["actor"]
-    n_agents, obs_dim = shapes["obs_norm.mean"].shape
-    actor = Actor(n_agents, obs_dim, shapes["log_std"].shape[0], snapshot["hidden"])
-    actor.load_state_dict(snapshot["actor"])
-    return actor.eval(), snapshot
-
-
 def rollout(task: str, policy_paths: list[str], episodes: int, seed: int, progress: bool = True) -> Dataset:
     """Stochastic rollouts of behaviour policies: `episodes` split evenly over `policy_paths` (a series
     for medium-replay), each policy's share split evenly over parallel environments (50 MaMuJoCo robots,
@@ -147,7 +136,7 @@ def _rollout(task, policy_paths, episodes, seed, num_envs, progress) -> Dataset:
     parts, start = [], time.time()
     shares = np.diff(np.linspace(0, episodes, len(policy_paths) + 1).round().astype(int))
     for p, (path, share) in enumerate(zip(policy_paths, shares)):
-        actor, snapshot = load_policy(path)
+        actor, snapshot = mappo.load_policy(path)
         if snapshot["task"] != task:
             raise ValueError(f"policy {path} was trained on task {snapshot['task']!r}, not {task!r}")
         E = min(num_envs, share)

@@ -25,7 +25,6 @@ import torch
 import torch.nn as nn
 import tyro
 
-import data
 import envs
 
 
@@ -169,10 +168,20 @@ def policy_snapshot(actor, args, step, eval_mean, eval_std):
             "eval_return_mean": eval_mean, "eval_return_std": eval_std, "args": asdict(args)}
 
 
+def load_policy(path: str):
+    """A behaviour policy snapshot (policy_snapshot), the one reader of these files: (actor, snapshot dict)."""
+    snapshot = torch.load(path, weights_only=False)
+    shapes = snapshot["actor"]
+    n_agents, obs_dim = shapes["obs_norm.mean"].shape
+    actor = Actor(n_agents, obs_dim, shapes["log_std"].shape[0], snapshot["hidden"])
+    actor.load_state_dict(snapshot["actor"])
+    return actor.eval(), snapshot
+
+
 if __name__ == "__main__":
     args = tyro.cli(Args)
     if args.evaluate:
-        actor, snapshot = data.load_policy(args.evaluate)  # the one reader of these snapshots
+        actor, snapshot = load_policy(args.evaluate)
         mean, std = evaluate(actor, snapshot["task"], args.eval_episodes, seed=123)
         print(f"{args.evaluate} ({snapshot['task']}, step {snapshot['step']:,}): deterministic return "
               f"{mean:.1f} +- {std:.1f} over {args.eval_episodes} episodes")

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 import torch
 
-import data
 import envs
 import mappo
 
@@ -36,7 +35,7 @@ def test_short_run_then_resume(tmp_path):
     with open(run_dir / "progress.csv") as f:
         steps = [int(row["step"]) for row in csv.DictReader(f)]
     assert steps == [64, 128, 192, 256]  # continued where it stopped, no step repeated
-    actor, snapshot = data.load_policy(str(run_dir / "policies" / "step_000000256.pt"))
+    actor, snapshot = mappo.load_policy(str(run_dir / "policies" / "step_000000256.pt"))
     assert snapshot["task"] == "pp-0.5" and snapshot["step"] == 256
 
 
@@ -46,7 +45,7 @@ def test_evaluate_flag_reports_the_deterministic_return(tmp_path):
     result = subprocess.run([sys.executable, os.path.join(ROOT, "mappo.py"), "--evaluate", path, "--eval-episodes", "2"],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
-    actor, _ = data.load_policy(path)
+    actor, _ = mappo.load_policy(path)
     mean, std = mappo.evaluate(actor, "pp-0.5", 2, seed=123)  # the numbers policies/README.md reports
     assert f"deterministic return {mean:.1f} +- {std:.1f} over 2 episodes" in result.stdout
 
@@ -62,10 +61,17 @@ SHIPPED = sorted(glob.glob(os.path.join(ROOT, "policies", "*", "*.pt")) + glob.g
 @pytest.mark.skipif(not SHIPPED, reason="no shipped policies")
 @pytest.mark.parametrize("path", SHIPPED, ids=[os.path.relpath(p, ROOT) for p in SHIPPED])
 def test_shipped_policy_acts(path):
-    actor, snapshot = data.load_policy(path)
+    actor, snapshot = mappo.load_policy(path)
     env = envs.make(snapshot["task"], 3, seed=0)
     obs, _ = env.reset()
     with torch.no_grad():
         mean, std = actor(torch.from_numpy(obs))
     assert mean.shape == (3, env.n_agents, env.act_dim) and torch.isfinite(mean).all() and (std > 0).all()
     env.step(np.clip(mean.numpy(), -1, 1))
+
+
+def test_the_trainer_does_not_import_the_dataset_module():
+    """data.py reads behaviour policies through mappo.load_policy; mappo.py needs nothing of data.py."""
+    result = subprocess.run([sys.executable, "-c", "import sys, mappo; print('data' in sys.modules)"],
+                            cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))), capture_output=True, text=True)
+    assert result.stdout.strip() == "False", result.stderr
