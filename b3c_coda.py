@@ -11,6 +11,7 @@ communication is trained only through the actor objective (Eq. 7). The critic ne
 """
 
 import csv
+import json
 import math
 import os
 import time
@@ -51,6 +52,9 @@ class Args:
     """continue training from runs/<run>/checkpoint.pt"""
     eval_only: str = ""
     """path of a model.pt to load and evaluate, without training"""
+    messages: Literal["own", "shuffled", "mean"] = "own"
+    """with --eval-only: what every agent receives from the communication module: its own messages (as trained),
+    those of another evaluation environment (shuffled), or their mean over the environments (what they carry)"""
     benchmark: bool = False
     """time the update alone (sampling + one training iteration) at the task's sizes on random data, and exit"""
 
@@ -220,10 +224,31 @@ def soft_update(target: list[torch.Tensor], source: list[torch.Tensor], tau: flo
         torch._foreach_lerp_(target, source, tau)
 
 
-def evaluate(actor, task, episodes, seed, device, obs_transform=None, bf16=False):
+def replace_received_messages(actor, messages: str, generator: torch.Generator):
+    """For evaluation: a forward hook on the actor's communication module that gives every agent, instead of
+    its received messages (E, N, d_k), those of another environment of the batch ("shuffled", a new
+    permutation every call) or their mean over the batch ("mean"). Returns the hook's handle; None for "own"."""
+    if messages == "own":
+        return None
+    if actor.comm is None:
+        raise ValueError(f"--messages {messages}: this actor does not communicate (it was trained with --no-comm)")
+
+    def replace(module, inputs, received):
+        if messages == "mean":
+            return received.mean(0, keepdim=True).expand_as(received)
+        return received[torch.randperm(received.shape[0], generator=generator, device=received.device)]
+
+    return actor.comm.register_forward_hook(replace)
+
+
+def evaluate(actor, task, episodes, seed, device, obs_transform=None, bf16=False, messages="own"):
     """Mean and std of the deterministic return over `episodes` episodes run in parallel; one forward
     pass per step for all environments and agents, messages exchanged every step. The environments are
-    seeded apart from every dataset rollout (envs.evaluation_seed)."""
+    seeded apart from every dataset rollout (envs.evaluation_seed). `messages` replaces what every agent's
+    policy layer receives from the communication module: "own" (as trained), "shuffled" (what it would
+    receive in another evaluation environment, a new permutation every step) or "mean" (the mean over the
+    environments)."""
+    hook = replace_received_messages(actor, messages, torch.Generator(device).manual_seed(seed))
     env = envs.make(task, episodes, seed=envs.evaluation_seed(seed))
     obs, state = env.reset()
     returns, done = np.zeros(episodes), np.zeros(episodes, bool)
@@ -236,6 +261,8 @@ def evaluate(actor, task, episodes, seed, device, obs_transform=None, bf16=False
         returns += reward * ~done
         done |= terminated | truncated
     env.close()
+    if hook is not None:
+        hook.remove()
     return float(returns.mean()), float(returns.std())
 
 
@@ -377,9 +404,9 @@ if __name__ == "__main__":
         actor, saved = load_model(args.eval_only, device)
         task = saved["args"]["task"]
         episodes = args.eval_episodes or (100 if task.startswith("pp-") else 32)
-        mean, std = evaluate(actor, task, episodes, args.seed, device, saved["obs_transform"], args.bf16)
-        print(f"{args.eval_only} ({task}): return {mean:.1f} +- {std:.1f} over {episodes} episodes, "
-              f"normalised score {mean / saved['dataset_return_mean']:.3f}")
+        mean, std = evaluate(actor, task, episodes, args.seed, device, saved["obs_transform"], args.bf16, args.messages)
+        print(f"{args.eval_only} ({task}, messages {args.messages}): return {mean:.1f} +- {std:.1f} over {episodes} "
+              f"episodes, normalised score {mean / saved['dataset_return_mean']:.3f}")
         raise SystemExit
 
     envs.parse_task(args.task)  # an unknown task fails before any work
@@ -393,6 +420,7 @@ if __name__ == "__main__":
     if args.obs_convention == "omiga":
         dataset = data.with_omiga_obs(dataset, args.task)
     obs_transform = dataset.info.get("obs_transform")
+    dataset_card = data.card(dataset) if not args.benchmark else None
     obs_dim = dataset.obs.shape[-1]  # OMIGA's convention differs from the environment's
     buffer = data.ReplayBuffer(dataset, device, seed=args.seed, time_limits_terminal=args.time_limits_terminal)
     del dataset
@@ -411,6 +439,8 @@ if __name__ == "__main__":
     run_name = args.run_name or f"b3c{'_coda' if args.comm else ''}__{args.task}__{os.path.basename(args.dataset)}__{args.seed}"
     run_dir = os.path.join("runs", run_name)
     os.makedirs(run_dir, exist_ok=True)
+    with open(os.path.join(run_dir, "dataset.json"), "w") as f:  # the statistics results are reported with
+        json.dump(dataset_card | {"task": args.task, "dataset": args.dataset}, f, indent=1)
     checkpoint_path, metrics_path = os.path.join(run_dir, "checkpoint.pt"), os.path.join(run_dir, "metrics.csv")
     start_iteration, seconds_before = 0, 0.0
     if args.resume:

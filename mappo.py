@@ -44,7 +44,7 @@ class Args:
     """torch CPU threads (1 lets two runs share a 2-core machine)"""
     evaluate: str = ""
     """path of a policy snapshot (runs/<run>/policies/step_<N>.pt or policies/<task>/<quality>.pt): print its
-    deterministic return over --eval-episodes episodes (evaluation seed 123, as in policies/README.md) and exit"""
+    deterministic return over --eval-episodes episodes (evaluation seed 123, as in docs/behaviour_policies.md) and exit"""
 
     # Algorithm specific arguments
     num_envs: int = 16

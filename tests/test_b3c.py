@@ -2,6 +2,7 @@
 training run, checkpoint reload, and bad arguments."""
 
 import csv
+import json
 import math
 import os
 import subprocess
@@ -155,6 +156,14 @@ def test_short_run_learns_saves_and_reloads(tiny_hck1, tmp_path, comm):
     reload = run("--eval-only", str(tmp_path / "runs" / "short" / "model.pt"), "--eval-episodes", "2", cwd=tmp_path)
     assert reload.returncode == 0, reload.stderr
     assert f"return {trained_return:.1f}" in reload.stdout  # the reloaded actor takes the same actions
+    shuffled = run("--eval-only", str(tmp_path / "runs" / "short" / "model.pt"), "--eval-episodes", "2",
+                   "--messages", "shuffled", cwd=tmp_path)
+    if comm == "--comm":
+        assert shuffled.returncode == 0 and "messages shuffled): return" in shuffled.stdout, shuffled.stderr
+    else:
+        assert shuffled.returncode != 0 and "does not communicate" in shuffled.stderr
+    card = json.load(open(tmp_path / "runs" / "short" / "dataset.json"))
+    assert card["episodes"] == 4 and card["return_max"] == pytest.approx(data.card(data.load_npz(tiny_hck1))["return_max"])
 
 
 def test_resume_continues(tiny_hck1, tmp_path):

@@ -46,7 +46,7 @@ def test_evaluate_flag_reports_the_deterministic_return(tmp_path):
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     actor, _ = mappo.load_policy(path)
-    mean, std = mappo.evaluate(actor, "pp-0.5", 2, seed=123)  # the numbers policies/README.md reports
+    mean, std = mappo.evaluate(actor, "pp-0.5", 2, seed=123)  # the numbers docs/behaviour_policies.md reports
     assert f"deterministic return {mean:.1f} +- {std:.1f} over 2 episodes" in result.stdout
 
 

@@ -18,7 +18,8 @@ import omiga_coda
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-@pytest.mark.parametrize("name", ["Communication", "soft_update", "evaluate", "choose_device", "stop_if_diverged",
+@pytest.mark.parametrize("name", ["Communication", "soft_update", "replace_received_messages", "evaluate", "choose_device",
+                                  "stop_if_diverged",
                                   "save_atomic", "keep_log_rows_up_to", "save_model", "load_model", "benchmark"])
 def test_pieces_in_both_files_are_the_same_code(name):
     assert inspect.getsource(getattr(b3c_coda, name)) == inspect.getsource(getattr(omiga_coda, name))
@@ -83,3 +84,28 @@ def test_trains_on_a_published_omiga_file(tmp_path, script):
     assert result.returncode == 0, result.stderr
     assert "eval return" in result.stdout
     assert torch.load(tmp_path / "runs" / "p" / "model.pt", weights_only=False)["obs_transform"] == "omiga"
+
+
+def test_message_replacement_for_evaluation():
+    """What the messages carry: shuffled gives every agent another environment's received messages, mean their
+    average over the environments; the agents' own encodings are untouched."""
+    import b3c_coda
+
+    torch.manual_seed(0)
+    actor = b3c_coda.Actor(n_agents=3, obs_dim=4, act_dim=2, hidden=16, comm=True)
+    obs = torch.randn(8, 3, 4)
+    own = actor.comm(actor.encoder(torch.cat([obs, actor.agent_ids.expand(8, -1, -1)], -1)))  # (E, N, d_k)
+    received = []
+    actor.trunk.register_forward_pre_hook(lambda module, inputs: received.append(inputs[0][..., -8:]))  # [e, m]
+    for messages in ("shuffled", "mean"):
+        hook = b3c_coda.replace_received_messages(actor, messages, torch.Generator().manual_seed(0))
+        actor.act(obs)
+        hook.remove()
+    shuffled, mean = received
+    assert not torch.equal(shuffled, own)
+    assert sorted(map(tuple, shuffled.reshape(8, -1).tolist())) == sorted(map(tuple, own.reshape(8, -1).tolist()))
+    torch.testing.assert_close(mean, own.mean(0, keepdim=True).expand_as(own))
+    actor.act(obs)
+    torch.testing.assert_close(received[-1], own)  # the hooks are gone
+    with pytest.raises(ValueError, match="does not communicate"):
+        b3c_coda.replace_received_messages(b3c_coda.Actor(3, 4, 2, 16, comm=False), "mean", torch.Generator())
