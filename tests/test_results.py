@@ -1,0 +1,81 @@
+"""Behaviour of results.py: run scores, the Table 1 layout, rliable aggregates, and byte-identical reports, on
+results the test writes."""
+
+import csv
+import json
+import os
+
+import pytest
+
+import results
+
+
+def write_run(root, name, task, dataset, seed, returns, comm, iterations=100_000, dataset_mean=1000.0, messages=None,
+              eval_every=None):
+    folder = root / name
+    folder.mkdir(parents=True)
+    args = {"task": task, "dataset": dataset, "comm": comm, "seed": seed, "iterations": iterations, "alpha": None}
+    (folder / "args.md").write_text("| argument | value |\n|---|---|\n" + "".join(f"| {k} | {v} |\n" for k, v in args.items()))
+    with open(folder / "metrics.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["iteration", "seconds", "critic_loss", "eval_return_mean", "eval_return_std", "normalized_score",
+                         "iterations_per_second"])
+        for i, value in enumerate(returns, 1):
+            writer.writerow([i * 500, 1.0, 0.5, "", "", "", 50.0])  # a row without an evaluation
+            writer.writerow([i * eval_every if eval_every else round(i * iterations / len(returns)), 2.0, 0.4, value, 10.0, value / dataset_mean, 50.0])
+    (folder / "dataset.json").write_text(json.dumps({"episodes": 10, "transitions": 100, "return_mean": dataset_mean,
+                                                     "return_std": 300.0, "return_min": 0.0, "return_max": 2000.0,
+                                                     "cv": 0.3, "task": task, "dataset": dataset}))
+    if messages:
+        (folder / "messages.json").write_text(json.dumps(messages))
+
+
+@pytest.fixture
+def study(tmp_path):
+    root = tmp_path / "results"
+    for seed in range(3):
+        write_run(root, f"b3c__hc-k1__e-m2__{seed}", "hc-k1", "e-m2", seed, [500, 900, 1000 + seed, 1100, 1200], False)
+        write_run(root, f"b3c_coda__hc-k1__e-m2__{seed}", "hc-k1", "e-m2", seed, [500, 2000, 3000, 3000, 3000 + 30 * seed],
+                  True, messages={"own": [3000.0, 5.0], "shuffled": [1500.0, 9.0], "mean": [2500.0, 7.0]})
+        write_run(root, f"b3c__hc-k1__e__{seed}", "hc-k1", "e", seed, [100, 200, 300], False)
+        write_run(root, f"b3c_coda__hc-k1__e__{seed}", "hc-k1", "e", seed, [100, 200, 400], True)
+    write_run(root, "b3c__hc-k1__m2__0__alpha8.0", "hc-k1", "m2", 0, [1, 2, 3], False)
+    write_run(root, "b3c_coda__hc-k1__e-m1__0", "hc-k1", "e-m1", 0, [1, 2], True, eval_every=10_000)  # cut off
+    return root
+
+
+def test_score_is_the_mean_of_the_last_three_evaluations(study):
+    run = results.read_run(str(study / "b3c__hc-k1__e-m2__2"))
+    assert run.complete and run.score == pytest.approx((1002 + 1100 + 1200) / 3)
+    assert run.normalised == pytest.approx(run.score / 1000.0)
+    assert run.case == ("b3c", "hc-k1", "e-m2", "") and run.seed == 2
+    assert results.read_run(str(study / "b3c__hc-k1__m2__0__alpha8.0")).setting == "alpha8.0"
+    assert not results.read_run(str(study / "b3c_coda__hc-k1__e-m1__0")).complete
+
+
+def test_report_tables_and_aggregates(study):
+    text = results.report(str(study), reps=400)
+    coda = [(3000 + 3000 + 3000 + 30 * s) / 3 for s in range(3)]
+    mean, std = sum(coda) / 3, (sum((c - sum(coda) / 3) ** 2 for c in coda) / 3) ** 0.5
+    row = next(line for line in text.splitlines() if line.startswith("| hc-k1 e-m2 | 1000.0 / 2000.0 |"))
+    assert f"{mean:.1f} +- {std:.1f} (3)" in row and "3320.6 +- 319.2" in row  # ours beside the paper's
+    assert "| partial, X = B3C | 1.000 [1.000, 1.000] | 2 x 3 |" in text  # B3C+CODA beats B3C in every pair
+    assert "| b3c_coda__hc-k1__e-m2__0 | 3000.0 +- 5.0 | 1500.0 +- 9.0 | 2500.0 +- 7.0 |" in text
+    assert "unfinished: b3c_coda__hc-k1__e-m1__0 (20,000 iterations)" in text and "hc-k1 e-m1" not in text
+    assert "| B3C | hc-k1 m2 | alpha8.0 |" in text
+    for figure in ("learning_curves.png", "figure4_normalised_scores.png", "figure5_gain_against_cv.png",
+                   "figure3_alpha.png"):
+        assert f"(results/figures/{figure})" in text and (study / "figures" / figure).exists()
+
+
+def test_the_same_results_give_the_same_bytes(study):
+    first = results.report(str(study), reps=400)
+    figures = {name: (study / "figures" / name).read_bytes() for name in os.listdir(study / "figures")}
+    assert results.report(str(study), reps=400) == first
+    assert figures == {name: (study / "figures" / name).read_bytes() for name in os.listdir(study / "figures")}
+
+
+def test_a_folder_of_another_script_is_refused(tmp_path):
+    write_run(tmp_path, "sac__hc__e__0", "hc", "e", 0, [1, 2, 3], False)
+    with pytest.raises(ValueError, match="starts with one of"):
+        results.read_runs(str(tmp_path))
