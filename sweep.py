@@ -1,0 +1,292 @@
+"""Run a grid of training runs, locally in parallel or on Slurm, and keep each finished run's record in results/.
+
+    python sweep.py --suite tier1 --workers 2          # the paper's headline cases, 3 seeds
+    python sweep.py --suite tier1 --dry-run            # the runs, and which are done
+    python sweep.py --algorithms b3c --tasks hc-k1 --datasets m2 --alphas 1 8 --seeds 0   # an ad-hoc grid
+    python sweep.py --suite tier2 --launcher slurm --slurm-partition cpu --slurm-time 600
+
+Each run is a subprocess of b3c_coda.py or omiga_coda.py with one torch thread, under the run name the script
+would choose (plus `__alpha<value>` off Table 2's alpha, `__obs_<convention>` off the raw observations). A
+finished run is skipped, an unfinished one resumes from its checkpoint, and a failed one is reported with the
+tail of its log while the rest go on. When a run finishes, its metrics.csv, args.md and dataset.json are copied
+to results/<run>/; for a +CODA run its final actor is also evaluated with shuffled and with mean messages
+(messages.json). `python results.py` then writes RESULTS.md from results/.
+"""
+
+import csv
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from itertools import product
+from typing import Literal
+
+ROOT = os.path.dirname(os.path.abspath(__file__))
+SCRIPTS = {"b3c": "b3c_coda.py", "omiga": "omiga_coda.py"}
+PROTOCOL = {"iterations": 100_000, "eval_every": 10_000}  # RESULTS.md's protocol
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One training run of the grid."""
+
+    algorithm: str  # b3c or omiga
+    comm: bool
+    task: str
+    dataset: str
+    seed: int
+    alpha: float | None = None  # None: Table 2 (B3C) or 10 (OMIGA)
+    obs_convention: str = "raw"
+
+    @property
+    def name(self) -> str:
+        name = f"{self.algorithm}{'_coda' if self.comm else ''}__{self.task}__{os.path.basename(self.dataset)}__{self.seed}"
+        if self.alpha is not None:
+            name += f"__alpha{self.alpha}"
+        if self.obs_convention != "raw":
+            name += f"__obs_{self.obs_convention}"
+        return name
+
+    def command(self, iterations: int, eval_every: int, eval_episodes: int = 0) -> list[str]:
+        args = [sys.executable, os.path.join(ROOT, SCRIPTS[self.algorithm]), "--task", self.task, "--dataset", self.dataset,
+                "--comm" if self.comm else "--no-comm", "--seed", str(self.seed), "--iterations", str(iterations),
+                "--eval-every", str(eval_every), "--threads", "1", "--run-name", self.name]
+        if self.alpha is not None:
+            args += ["--alpha", str(self.alpha)]
+        if self.obs_convention != "raw":
+            args += ["--obs-convention", self.obs_convention]
+        if self.task.startswith("pp-"):  # the paper's convention on predator-prey (RESULTS.md, Protocol)
+            args += ["--time-limits-terminal"]
+        return args + (["--eval-episodes", str(eval_episodes)] if eval_episodes else [])
+
+
+def grid(algorithms, tasks_datasets, seeds, alphas=(None,), variants=(True, False), obs_convention="raw") -> list[Spec]:
+    return [Spec(a, comm, t, d, s, alpha, obs_convention)
+            for a, (t, d), alpha, comm, s in product(algorithms, tasks_datasets, alphas, variants, seeds)]
+
+
+def table_2_alphas(task: str, dataset: str, alphas) -> list:
+    """An alpha sweep: Table 2's alpha is the protocol's run (no suffix), the others are named by their value."""
+    sys.path.insert(0, ROOT)
+    import b3c_coda
+
+    chosen = b3c_coda.paper_alpha_m(task, dataset)
+    return [None if chosen and float(a) == float(chosen[0]) else float(a) for a in alphas]
+
+
+def suite(name: str) -> list[Spec]:
+    seeds = (0, 1, 2)
+    if name == "tier1":  # the headline claims, where the paper finds the largest communication gains
+        return grid(["b3c"], [("hc-k1", "e-m1"), ("hc-k1", "e-m2"), ("sw-k0", "e-m2"), ("hc-k0", "m1-m2")], seeds)
+    if name == "tier2":  # controls, and OMIGA's claim
+        return grid(["b3c"], [("hc-k1", "e"), ("hc", "e"), ("pp-0.5", "e-m")], seeds) + \
+            grid(["omiga"], [("hop", "mr")], seeds)
+    if name == "tier3":  # the alpha sweep of Fig. 3
+        return [spec for case in (("hc-k1", "m2"), ("hc-k0", "m1-m2"))
+                for spec in grid(["b3c"], [case], (0,), table_2_alphas(*case, (1, 2, 4, 8)))]
+    if name == "obs":  # the observation convention on fully observable data, where OMIGA's claim lives
+        return grid(["omiga"], [("hop", "mr")], (0,), obs_convention="omiga")
+    raise ValueError(f"unknown suite {name!r}: tier1, tier2, tier3 or obs")
+
+
+# ---------------------------------------------------------------------------------------------------
+# one run
+
+
+def evaluations(metrics_path: str) -> list[tuple[int, float, float]]:
+    if not os.path.exists(metrics_path):
+        return []
+    with open(metrics_path, newline="") as f:
+        return [(int(r["iteration"]), float(r["eval_return_mean"]), float(r["eval_return_std"]))
+                for r in csv.DictReader(f) if r["eval_return_mean"]]
+
+
+def finished(folder: str, iterations: int) -> bool:
+    done = evaluations(os.path.join(folder, "metrics.csv"))
+    return bool(done) and done[-1][0] >= iterations
+
+
+def message_scores(spec: Spec, run_dir: str, workdir: str, eval_episodes: int) -> dict:
+    """The final actor's return with its own, shuffled and mean messages (the own from its last evaluation)."""
+    scores = {"own": list(evaluations(os.path.join(run_dir, "metrics.csv"))[-1][1:])}
+    for messages in ("shuffled", "mean"):
+        out = subprocess.run([sys.executable, os.path.join(ROOT, SCRIPTS[spec.algorithm]), "--eval-only",
+                              os.path.join(run_dir, "model.pt"), "--messages", messages, "--seed", str(spec.seed),
+                              "--threads", "1", "--eval-episodes", str(eval_episodes)],
+                             cwd=workdir, capture_output=True, text=True, check=True).stdout
+        mean, std = re.search(r"return (-?[\d.]+) \+- ([\d.]+)", out).groups()
+        scores[messages] = [float(mean), float(std)]
+    return scores
+
+
+def collect(spec: Spec, workdir: str, results_dir: str, eval_episodes: int = 0):
+    """Copy a finished run's record to results/<run>/ (and its message evaluation for +CODA)."""
+    run_dir, target = os.path.join(workdir, "runs", spec.name), os.path.join(results_dir, spec.name)
+    os.makedirs(target, exist_ok=True)
+    for name in ("metrics.csv", "args.md", "dataset.json"):
+        shutil.copyfile(os.path.join(run_dir, name), os.path.join(target, name))
+    if spec.comm and not os.path.exists(os.path.join(target, "messages.json")):
+        with open(os.path.join(target, "messages.json.tmp"), "w") as f:
+            json.dump(message_scores(spec, run_dir, workdir, eval_episodes), f, indent=1)
+        os.replace(os.path.join(target, "messages.json.tmp"), os.path.join(target, "messages.json"))
+
+
+def status(spec: Spec, workdir: str, results_dir: str, iterations: int) -> str:
+    if finished(os.path.join(results_dir, spec.name), iterations) and \
+            (not spec.comm or os.path.exists(os.path.join(results_dir, spec.name, "messages.json"))):
+        return "done"
+    done = evaluations(os.path.join(workdir, "runs", spec.name, "metrics.csv"))
+    if done and done[-1][0] >= iterations:
+        return "trained"
+    return f"partial ({done[-1][0]:,})" if done else "todo"
+
+
+def run_one(spec: Spec, workdir: str, results_dir: str, iterations: int, eval_every: int, eval_episodes: int) -> dict:
+    """Train (or resume) one run under workdir/runs/, then collect it. Never raises: a failure comes back with
+    its log's tail."""
+    run_dir = os.path.join(workdir, "runs", spec.name)
+    log_path = os.path.join(workdir, "logs", f"{spec.name}.log")
+    os.makedirs(os.path.dirname(log_path), exist_ok=True)
+    start = time.time()
+    try:
+        if not finished(run_dir, iterations):
+            command = spec.command(iterations, eval_every, eval_episodes)
+            if os.path.exists(os.path.join(run_dir, "checkpoint.pt")):
+                command.append("--resume")
+            with open(log_path, "a") as log:
+                result = subprocess.run(command, cwd=workdir, stdout=log, stderr=subprocess.STDOUT)
+            if result.returncode != 0:
+                with open(log_path) as log:
+                    tail = "".join(log.readlines()[-15:])
+                return {"name": spec.name, "ok": False, "seconds": time.time() - start, "tail": tail}
+        collect(spec, workdir, results_dir, eval_episodes)
+    except Exception as error:  # a failed collection is reported like a failed run
+        return {"name": spec.name, "ok": False, "seconds": time.time() - start, "tail": f"{type(error).__name__}: {error}"}
+    done = evaluations(os.path.join(run_dir, "metrics.csv"))
+    return {"name": spec.name, "ok": True, "seconds": time.time() - start,
+            "score": sum(e[1] for e in done[-3:]) / len(done[-3:])}
+
+
+# ---------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Args:
+    suite: str | None = None
+    """a named grid: tier1, tier2, tier3 (RESULTS.md) or obs; or give the grid with the options below"""
+    algorithms: tuple[Literal["b3c", "omiga"], ...] = ("b3c",)
+    """algorithms of an ad-hoc grid"""
+    tasks: tuple[str, ...] = ()
+    """tasks of an ad-hoc grid (every task with every dataset)"""
+    datasets: tuple[str, ...] = ()
+    """datasets of an ad-hoc grid"""
+    variants: tuple[Literal["comm", "no-comm"], ...] = ("comm", "no-comm")
+    """with communication (+CODA), without, or both"""
+    seeds: tuple[int, ...] = (0, 1, 2)
+    """seeds of an ad-hoc grid"""
+    alphas: tuple[float, ...] = ()
+    """RL coefficients of an ad-hoc grid (default: Table 2's); Table 2's own value keeps the plain run name"""
+    obs_convention: Literal["raw", "omiga"] = "raw"
+    """observation convention of an ad-hoc grid on fully observable tasks"""
+    iterations: int = PROTOCOL["iterations"]
+    """training iterations per run"""
+    eval_every: int = PROTOCOL["eval_every"]
+    """iterations between evaluations"""
+    eval_episodes: int = 0
+    """evaluation episodes (0: the scripts' default, 32 for MaMuJoCo and 100 for predator-prey)"""
+    workers: int = field(default_factory=lambda: os.cpu_count() or 1)
+    """runs at once on this machine (one torch thread each)"""
+    dry_run: bool = False
+    """list the runs and their state, run nothing"""
+    results_dir: str = os.path.join(ROOT, "results")
+    """where finished runs' records go"""
+    workdir: str = ROOT
+    """where runs/ (checkpoints, models) and logs/ live"""
+    launcher: Literal["local", "slurm", "submitit-local", "submitit-debug"] = "local"
+    """local: subprocesses here; slurm: a submitit job array; submitit-local/-debug: submitit's executors here"""
+    slurm_partition: str = ""
+    """Slurm partition"""
+    slurm_time: int = 240
+    """Slurm time limit per run, minutes"""
+    slurm_cpus: int = 1
+    """CPUs per run on Slurm"""
+    slurm_gpus: int = 0
+    """GPUs per run on Slurm"""
+    slurm_parallelism: int = 32
+    """most runs of the job array at once"""
+
+
+def specs_of(args: Args) -> list[Spec]:
+    if args.suite:
+        return suite(args.suite)
+    if not args.tasks or not args.datasets:
+        raise SystemExit("give --suite, or an ad-hoc grid with --tasks and --datasets (see --help)")
+    out = []
+    for task, dataset in product(args.tasks, args.datasets):
+        alphas = table_2_alphas(task, dataset, args.alphas) if args.alphas else [None]
+        out += grid(args.algorithms, [(task, dataset)], args.seeds, alphas,
+                    [v == "comm" for v in args.variants], args.obs_convention)
+    return out
+
+
+def report(result: dict, done: int, total: int, seconds: list[float], workers: int, start: float):
+    if result["ok"]:
+        line = f"{result['name']}: score {result['score']:.1f} ({result['seconds'] / 60:.0f} min)"
+    else:
+        line = f"{result['name']}: FAILED after {result['seconds'] / 60:.0f} min; log tail:\n{result['tail']}"
+    left = (total - done) * (sum(seconds) / len(seconds)) / workers if seconds else 0
+    print(f"[{done}/{total}, {(time.time() - start) / 60:.0f} min, about {left / 60:.0f} min left] {line}", flush=True)
+
+
+def main(args: Args) -> int:
+    specs = specs_of(args)
+    states = {spec: status(spec, args.workdir, args.results_dir, args.iterations) for spec in specs}
+    if args.dry_run:
+        for spec in specs:
+            print(f"{states[spec]:>18}  {spec.name}")
+        print(f"{sum(s == 'done' for s in states.values())}/{len(specs)} done")
+        return 0
+    todo = [spec for spec in specs if states[spec] != "done"]
+    print(f"{len(specs) - len(todo)}/{len(specs)} runs done; {len(todo)} to run with {args.launcher}", flush=True)
+    start, seconds, failed = time.time(), [], 0
+    if args.launcher == "local":
+        with ThreadPoolExecutor(args.workers) as pool:
+            futures = [pool.submit(run_one, s, args.workdir, args.results_dir, args.iterations, args.eval_every,
+                                   args.eval_episodes) for s in todo]
+            for done, future in enumerate(as_completed(futures), 1):
+                result = future.result()
+                seconds.append(result["seconds"])
+                failed += not result["ok"]
+                report(result, done, len(todo), seconds, args.workers, start)
+    else:
+        import submitit
+
+        cluster = {"slurm": "slurm", "submitit-local": "local", "submitit-debug": "debug"}[args.launcher]
+        executor = submitit.AutoExecutor(folder=os.path.join(args.workdir, "logs", "submitit"), cluster=cluster)
+        if cluster == "slurm":
+            executor.update_parameters(slurm_partition=args.slurm_partition or None, timeout_min=args.slurm_time,
+                                       cpus_per_task=args.slurm_cpus, gpus_per_node=args.slurm_gpus,
+                                       slurm_array_parallelism=args.slurm_parallelism)
+        else:
+            executor.update_parameters(timeout_min=args.slurm_time)
+        n = len(todo)
+        jobs = executor.map_array(run_one, todo, [args.workdir] * n, [args.results_dir] * n, [args.iterations] * n,
+                                  [args.eval_every] * n, [args.eval_episodes] * n)
+        for done, job in enumerate(jobs, 1):
+            result = job.result()
+            seconds.append(result["seconds"])
+            failed += not result["ok"]
+            report(result, done, n, seconds, min(args.slurm_parallelism, n), start)
+    print(f"{len(todo) - failed} finished, {failed} failed; `python results.py` writes RESULTS.md", flush=True)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    import tyro
+
+    raise SystemExit(main(tyro.cli(Args)))

@@ -1,0 +1,71 @@
+"""Behaviour of sweep.py: the grids, skipping and resuming, collecting records into results/, failures that
+do not stop the rest, and the submitit path."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+import sweep
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_suites_have_the_documented_runs():
+    tier1, tier2, tier3 = sweep.suite("tier1"), sweep.suite("tier2"), sweep.suite("tier3")
+    assert len(tier1) == 24 and len(tier2) == 24 and len(tier3) == 16
+    names = {s.name for s in tier1 + tier2 + tier3}
+    assert "b3c_coda__hc-k1__e-m2__2" in names and "omiga__hop__mr__0" in names
+    assert "b3c__hc-k1__m2__0__alpha8.0" in names and "b3c__hc-k1__m2__0" in names  # Table 2's alpha: no suffix
+    pp = next(s for s in tier2 if s.task == "pp-0.5")
+    assert "--time-limits-terminal" in pp.command(100, 10)  # the paper's convention on predator-prey
+    with pytest.raises(ValueError, match="unknown suite 'tier9'"):
+        sweep.suite("tier9")
+
+
+def sweep_args(tmp_path, dataset, **kw):
+    return sweep.Args(algorithms=("b3c",), tasks=("hc-k1",), datasets=(dataset,), seeds=(0,), iterations=40,
+                      eval_every=20, eval_episodes=1, workers=2, results_dir=str(tmp_path / "results"), workdir=str(tmp_path), **kw)
+
+
+def test_local_sweep_collects_skips_and_resumes(tiny_hck1, tmp_path, capsys):
+    # an unfinished run with a checkpoint at 20 iterations: the sweep resumes it
+    spec = sweep.Spec("b3c", False, "hc-k1", tiny_hck1, 0)
+    subprocess.run(spec.command(20, 20, eval_episodes=1), cwd=tmp_path, check=True, capture_output=True)
+    assert sweep.main(sweep_args(tmp_path, tiny_hck1)) == 0
+    out = capsys.readouterr().out
+    assert "0/2 runs done" in out and "b3c_coda__hc-k1__hc-k1-tiny.npz__0: score" in out and "[2/2" in out
+    assert "resumed" in open(tmp_path / "logs" / f"{spec.name}.log").read()
+    for name in ("b3c_coda__hc-k1__hc-k1-tiny.npz__0", "b3c__hc-k1__hc-k1-tiny.npz__0"):
+        folder = tmp_path / "results" / name
+        assert sorted(os.listdir(folder)) == sorted(["args.md", "dataset.json", "metrics.csv"] +
+                                                    (["messages.json"] if "coda" in name else []))
+    messages = json.load(open(tmp_path / "results" / "b3c_coda__hc-k1__hc-k1-tiny.npz__0" / "messages.json"))
+    assert set(messages) == {"own", "shuffled", "mean"}
+    assert sweep.main(sweep_args(tmp_path, tiny_hck1)) == 0  # everything done: nothing runs again
+    assert "2/2 runs done; 0 to run" in capsys.readouterr().out
+
+
+def test_a_failed_run_is_reported_and_the_rest_go_on(tiny_hck1, tmp_path, capsys):
+    args = sweep_args(tmp_path, tiny_hck1, variants=("no-comm",))
+    args.datasets = (tiny_hck1, "expert")
+    assert sweep.main(args) == 1
+    out = capsys.readouterr().out
+    assert "b3c__hc-k1__expert__0: FAILED" in out and "unknown dataset 'expert'" in out
+    assert "b3c__hc-k1__hc-k1-tiny.npz__0: score" in out and "1 finished, 1 failed" in out
+
+
+def test_submitit_debug_executor_runs_the_same_grid(tiny_hck1, tmp_path, capsys):
+    pytest.importorskip("submitit")
+    assert sweep.main(sweep_args(tmp_path, tiny_hck1, variants=("no-comm",), launcher="submitit-debug")) == 0
+    assert "b3c__hc-k1__hc-k1-tiny.npz__0: score" in capsys.readouterr().out
+    assert (tmp_path / "results" / "b3c__hc-k1__hc-k1-tiny.npz__0" / "metrics.csv").exists()
+
+
+def test_dry_run_lists_states(tmp_path):
+    result = subprocess.run([sys.executable, os.path.join(ROOT, "sweep.py"), "--suite", "tier2", "--dry-run",
+                             "--workdir", str(tmp_path), "--results-dir", str(tmp_path / "results")],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0 and "todo  omiga_coda__hop__mr__2" in result.stdout and "0/24 done" in result.stdout
