@@ -20,7 +20,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def run(*args, cwd):
-    return subprocess.run([sys.executable, os.path.join(ROOT, "b3c_coda.py"), *args], cwd=cwd,
+    return subprocess.run([sys.executable, os.path.join(ROOT, "b3c_coda.py"), *args, "--threads", "1"], cwd=cwd,
                           capture_output=True, text=True, timeout=600)
 
 
