@@ -12,6 +12,7 @@ improvement. The same results/ give the same bytes.
 
 import csv
 import json
+import logging
 import os
 from collections import defaultdict
 from dataclasses import dataclass
@@ -210,6 +211,7 @@ def aggregates(table: dict, reps: int) -> str:
     from rliable import metrics
 
     warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)  # arch, under rliable 1.2
+    handlers = logging.root.handlers[:]  # rliable logs through the root logger, which configures it on first use
 
     groups, pairs = {}, {}
     for observability in ("full", "partial"):
@@ -231,6 +233,7 @@ def aggregates(table: dict, reps: int) -> str:
     aggregate = lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])  # noqa: E731
     lines = ["| observability | algorithm | cases x seeds | IQM [95 % CI] | mean [95 % CI] |", "|---|---|---|---|---|"]
     for (observability, column), (matrix, n_cases) in groups.items():
+        np.random.seed(0)  # arch draws some of its resamples from numpy's global generator
         point, interval = rly.get_interval_estimates({column: matrix}, aggregate, reps=reps,
                                                      random_state=np.random.RandomState(0))
         (iqm, mean), ((iqm_lo, mean_lo), (iqm_hi, mean_hi)) = point[column], interval[column]
@@ -238,10 +241,12 @@ def aggregates(table: dict, reps: int) -> str:
                      f"{iqm:.3f} [{iqm_lo:.3f}, {iqm_hi:.3f}] | {mean:.3f} [{mean_lo:.3f}, {mean_hi:.3f}] |")
     lines += ["", "| observability | P(X+CODA > X) [95 % CI] | cases x seeds |", "|---|---|---|"]
     for (observability, family), (coda, base, n_cases) in pairs.items():
+        np.random.seed(0)
         point, interval = rly.get_interval_estimates({"p": (coda, base)}, metrics.probability_of_improvement,
                                                      reps=reps // 10, random_state=np.random.RandomState(0))
         lines.append(f"| {observability}, X = {LABELS[family]} | {float(point['p']):.3f} "
                      f"[{interval['p'].ravel()[0]:.3f}, {interval['p'].ravel()[1]:.3f}] | {n_cases} x {coda.shape[0]} |")
+    logging.root.handlers = handlers
     return "\n".join(lines) + "\n"
 
 

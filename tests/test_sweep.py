@@ -57,10 +57,16 @@ def test_a_failed_run_is_reported_and_the_rest_go_on(tiny_hck1, tmp_path, capsys
     assert "b3c__hc-k1__hc-k1-tiny.npz__0: score" in out and "1 finished, 1 failed" in out
 
 
-def test_submitit_debug_executor_runs_the_same_grid(tiny_hck1, tmp_path, capsys):
+def test_submitit_local_executor_runs_the_same_grid(tiny_hck1, tmp_path):
+    """The path a Slurm launch takes (a submitit job array), on submitit's local executor; in its own process,
+    since submitit's logging holds on to the streams it was imported with."""
     pytest.importorskip("submitit")
-    assert sweep.main(sweep_args(tmp_path, tiny_hck1, variants=("no-comm",), launcher="submitit-debug")) == 0
-    assert "b3c__hc-k1__hc-k1-tiny.npz__0: score" in capsys.readouterr().out
+    result = subprocess.run([sys.executable, os.path.join(ROOT, "sweep.py"), "--tasks", "hc-k1", "--datasets", tiny_hck1,
+                             "--variants", "no-comm", "--seeds", "0", "--iterations", "40", "--eval-every", "20",
+                             "--eval-episodes", "1", "--launcher", "submitit-local", "--workdir", str(tmp_path),
+                             "--results-dir", str(tmp_path / "results")], capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "b3c__hc-k1__hc-k1-tiny.npz__0: score" in result.stdout
     assert (tmp_path / "results" / "b3c__hc-k1__hc-k1-tiny.npz__0" / "metrics.csv").exists()
 
 
