@@ -276,10 +276,23 @@ def settings_table(table: dict) -> str:
 
 
 def status(runs: list[Run]) -> str:
-    done = sum(r.complete for r in runs)
+    """Runs complete per suite of sweep.py, and which of its cases (every seed, both variants) are complete."""
+    import sweep
+
+    complete = {r.name for r in runs if r.complete}
+    lines = ["| suite | runs complete | cases complete | cases to finish |", "|---|---|---|---|"]
+    for name in ("tier1", "tier2", "tier3"):
+        cases = defaultdict(list)
+        for spec in sweep.suite(name):
+            cases[(LABELS[spec.algorithm], spec.task, spec.dataset)].append(spec.name in complete)
+        done = [f"{a} {t} {d}" for (a, t, d), flags in cases.items() if all(flags)]
+        to_do = [f"{a} {t} {d} ({sum(flags)}/{len(flags)})" for (a, t, d), flags in cases.items() if not all(flags)]
+        runs_done = sum(map(sum, cases.values()))
+        lines.append(f"| {name} | {runs_done}/{sum(map(len, cases.values()))} | {', '.join(done) or '-'} | "
+                     f"{', '.join(to_do) or '-'} |")
     partial = [f"{r.name} ({r.evaluations[-1][0] if r.evaluations else 0:,} iterations)" for r in runs if not r.complete]
-    text = f"{done} runs complete"
-    return text + (f"; unfinished: {', '.join(partial)}.\n" if partial else ".\n")
+    text = f"{len(complete)} runs complete in all. Suites of `sweep.py`:\n\n" + "\n".join(lines) + "\n"
+    return text + (f"\nUnfinished: {', '.join(partial)}.\n" if partial else "")
 
 
 # ---------------------------------------------------------------------------------------------------

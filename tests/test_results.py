@@ -61,7 +61,10 @@ def test_report_tables_and_aggregates(study):
     assert f"{mean:.1f} +- {std:.1f} (3)" in row and "3320.6 +- 319.2" in row  # ours beside the paper's
     assert "| partial, X = B3C | 1.000 [1.000, 1.000] | 2 x 3 |" in text  # B3C+CODA beats B3C in every pair
     assert "| b3c_coda__hc-k1__e-m2__0 | 3000.0 +- 5.0 | 1500.0 +- 9.0 | 2500.0 +- 7.0 |" in text
-    assert "unfinished: b3c_coda__hc-k1__e-m1__0 (20,000 iterations)" in text and "hc-k1 e-m1" not in text
+    assert "Unfinished: b3c_coda__hc-k1__e-m1__0 (20,000 iterations)" in text
+    assert not any(line.startswith("| hc-k1 e-m1 |") for line in text.splitlines())  # no row for a cut-off run
+    assert "| tier1 | 6/24 | B3C hc-k1 e-m2 | B3C hc-k1 e-m1 (0/6), " in text  # per-suite progress
+    assert "| tier2 | 6/24 | B3C hc-k1 e | B3C hc e (0/6), " in text
     assert "| B3C | hc-k1 m2 | alpha8.0 |" in text
     for figure in ("learning_curves.png", "figure4_normalised_scores.png", "figure5_gain_against_cv.png",
                    "figure3_alpha.png"):
