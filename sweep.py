@@ -66,8 +66,9 @@ class Spec:
 
 
 def grid(algorithms, tasks_datasets, seeds, alphas=(None,), variants=(True, False), obs_convention="raw") -> list[Spec]:
+    """Seed by seed, and both variants of a case side by side: a sweep cut off early still holds paired runs."""
     return [Spec(a, comm, t, d, s, alpha, obs_convention)
-            for a, (t, d), alpha, comm, s in product(algorithms, tasks_datasets, alphas, variants, seeds)]
+            for s, (t, d), alpha, a, comm in product(seeds, tasks_datasets, alphas, algorithms, variants)]
 
 
 def table_2_alphas(task: str, dataset: str, alphas) -> list:
