@@ -318,7 +318,7 @@ def learning_curves(table: dict, figures: str, plt) -> str:
             line, = ax.plot(x, y.mean(0), label=f"{LABELS[column]} ({len(y)})")
             ax.fill_between(x, y.min(0), y.max(0), alpha=0.2, color=line.get_color())
         ax.axhline(next(iter(table[case].values()))[0].dataset["return_mean"], color="k", ls=":", lw=1)
-        ax.set_title(" ".join(filter(None, case[1:])), fontsize=9)
+        ax.set_title(" ".join(filter(None, (LABELS[case[0]], *case[1:]))), fontsize=9)
         ax.legend(fontsize=7)
     for ax in axes.flat[len(cases):]:
         ax.axis("off")
