@@ -18,6 +18,7 @@ Qualities (SPEC 2): e, m, mr, m1, m2 are rolled out of the shipped behaviour pol
 whole; e-m1, e-m2, m1-m2, e-m (B3C) take the first half of each part's episodes.
 """
 
+import contextlib
 import glob
 import hashlib
 import json
@@ -28,6 +29,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+
+try:
+    import fcntl
+except ImportError:  # Windows: no build lock, so concurrent runs may each build a missing dataset
+    fcntl = None
 
 import envs
 import mappo
@@ -244,16 +250,27 @@ def build(task: str, quality: str, episodes: int | None = None, seed: int = 0) -
     paths = policy_paths(task, quality)
     digest = hashlib.sha256(b"".join(open(p, "rb").read() for p in paths)).hexdigest()[:12]
     path = os.path.join(cache_dir(), f"{task}-{quality}-{episodes}ep-seed{seed}-{digest}.npz")
-    if os.path.exists(path):
-        try:
-            return load_npz(path)
-        except ValueError as error:
-            print(f"warning: {error}; rebuilding it", file=sys.stderr)
-    print(f"building {task} {quality}: {episodes} episodes from {len(paths)} polic{'y' if len(paths) == 1 else 'ies'}"
-          f" -> {path}", file=sys.stderr)
-    dataset = rollout(task, paths, episodes, seed)
-    save(dataset, path)
-    return dataset
+    with _exclusive(f"{path}.lock"):  # a second run that needs this dataset waits, then loads it
+        if os.path.exists(path):
+            try:
+                return load_npz(path)
+            except ValueError as error:
+                print(f"warning: {error}; rebuilding it", file=sys.stderr)
+        print(f"building {task} {quality}: {episodes} episodes from {len(paths)} "
+              f"polic{'y' if len(paths) == 1 else 'ies'} -> {path}", file=sys.stderr)
+        dataset = rollout(task, paths, episodes, seed)
+        save(dataset, path)
+        return dataset
+
+
+@contextlib.contextmanager
+def _exclusive(lock_path: str):
+    """An advisory file lock, released when the holder exits or dies."""
+    os.makedirs(os.path.dirname(os.path.abspath(lock_path)), exist_ok=True)
+    with open(lock_path, "w") as lock:
+        if fcntl:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
 
 
 def load(task: str, dataset: str, episodes: int | None = None, seed: int = 0) -> Dataset:

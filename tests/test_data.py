@@ -1,6 +1,7 @@
 """Behaviour of data.py: rollouts, layout, determinism, mixtures, cache, published formats, sampling."""
 
 import os
+import threading
 
 import h5py
 import numpy as np
@@ -59,14 +60,29 @@ def test_mixtures_take_first_halves_or_whole(cached):
 
 def test_cache_is_reused_and_a_damaged_file_rebuilt(cached, capsys):
     first = data.load("pp-0.5", "e", episodes=6)
-    files = list(cached.iterdir())
-    assert len(files) == 1 and not any(f.name.endswith(".tmp") for f in files)
+    files = [f for f in cached.iterdir() if not f.name.endswith(".lock")]
+    assert len(files) == 1 and files[0].suffix == ".npz"
     with open(files[0], "r+b") as f:  # cut the file short
         f.truncate(os.path.getsize(files[0]) // 2)
     again = data.load("pp-0.5", "e", episodes=6)
     assert "damaged" in capsys.readouterr().err
     np.testing.assert_array_equal(first.obs, again.obs)
     data.load_npz(str(files[0]))  # rebuilt whole
+
+
+def test_two_runs_needing_one_dataset_build_it_once(cached, capsys):
+    results = [None, None]
+
+    def load(i):
+        results[i] = data.load("pp-0.5", "e", episodes=6)
+
+    threads = [threading.Thread(target=load, args=(i,)) for i in range(2)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert capsys.readouterr().err.count("building pp-0.5 e") == 1  # the second waited for the first
+    np.testing.assert_array_equal(results[0].obs, results[1].obs)
 
 
 def test_bad_names_and_missing_policies(cached):
