@@ -250,7 +250,9 @@ def build(task: str, quality: str, episodes: int | None = None, seed: int = 0) -
     paths = policy_paths(task, quality)
     digest = hashlib.sha256(b"".join(open(p, "rb").read() for p in paths)).hexdigest()[:12]
     path = os.path.join(cache_dir(), f"{task}-{quality}-{episodes}ep-seed{seed}-{digest}.npz")
-    with _exclusive(f"{path}.lock"):  # a second run that needs this dataset waits, then loads it
+    # Only a build takes the lock: a second run that needs the dataset waits, then loads the file. A cached
+    # file is loaded without it, so a read-only cache folder works.
+    with contextlib.nullcontext() if os.path.exists(path) else _exclusive(f"{path}.lock"):
         if os.path.exists(path):
             try:
                 return load_npz(path)
