@@ -203,8 +203,9 @@ def main_table(table: dict, normalised: bool) -> str:
 
 
 def aggregates(table: dict, reps: int) -> str:
-    """rliable's IQM and mean of normalised scores per group, and P(X+CODA > X), over the cases where both
-    variants of an algorithm have the same number of complete seeds."""
+    """rliable's IQM and mean of normalised scores per group, and P(X+CODA > X). rliable needs as many seeds in
+    every case, so a group takes the largest block of cases x seeds: the seed count n, over the cases where both
+    variants have n complete seeds or more, that gives the most scores (the more seeds on a tie)."""
     import warnings
 
     from rliable import library as rly
@@ -219,10 +220,10 @@ def aggregates(table: dict, reps: int) -> str:
             cases = [c for c in sorted(table) if c[0] == family and c[3] == "" and
                      ((c[1] in FULLY_OBSERVABLE) == (observability == "full"))]
             seeds = [min(len(table[c].get(family, [])), len(table[c].get(f"{family}_coda", []))) for c in cases]
-            cases = [c for c, n in zip(cases, seeds) if n > 0]
-            if not cases:
+            if not any(seeds):
                 continue
-            n = min(s for s in seeds if s > 0)  # rliable needs as many seeds in every case
+            n = max(set(seeds) - {0}, key=lambda k: (k * sum(s >= k for s in seeds), k))
+            cases = [c for c, s in zip(cases, seeds) if s >= n]
             scores = {column: np.array([[r.normalised for r in table[c][column][:n]] for c in cases]).T
                       for column in (family, f"{family}_coda")}  # (seeds, tasks)
             for column, matrix in scores.items():
