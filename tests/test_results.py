@@ -71,7 +71,6 @@ def test_report_tables_and_aggregates(study):
         assert f"(results/figures/{figure})" in text and (study / "figures" / figure).exists()
 
 
-
 def test_aggregates_take_the_largest_block_of_cases_by_seeds(study):
     """A case with one seed of each variant must not cut the other cases down to one seed each."""
     write_run(study, "b3c__sw-k0__e-m2__0", "sw-k0", "e-m2", 0, [100, 200, 300], False)
@@ -79,6 +78,7 @@ def test_aggregates_take_the_largest_block_of_cases_by_seeds(study):
     text = results.report(str(study), reps=400)
     assert "| partial | B3C+CODA | 2 x 3 |" in text  # 2 cases x 3 seeds hold more scores than 3 x 1
     assert "| partial, X = B3C | 1.000 [1.000, 1.000] | 2 x 3 |" in text  # sw-k0, where CODA loses, left out
+
 
 def test_the_same_results_give_the_same_bytes(study):
     first = results.report(str(study), reps=400)
