@@ -78,6 +78,7 @@ def test_aggregates_take_the_largest_block_of_cases_by_seeds(study):
     text = results.report(str(study), reps=400)
     assert "| partial | B3C+CODA | 2 x 3 |" in text  # 2 cases x 3 seeds hold more scores than 3 x 1
     assert "| partial, X = B3C | 1.000 [1.000, 1.000] | 2 x 3 |" in text  # sw-k0, where CODA loses, left out
+    assert "CVs or gains are all equal, so a rank correlation is undefined" in text  # every CV here is 0.3
 
 
 def test_the_same_results_give_the_same_bytes(study):
