@@ -369,14 +369,14 @@ def figure_5(table: dict, figures: str, plt) -> tuple[str, str]:
     ax.axhline(0, color="k", lw=0.5)
     ax.set(xlabel="coefficient of variation of the dataset's returns", ylabel="normalised gain, B3C+CODA - B3C")
     fig.tight_layout()
-    cvs, gains = [p[0] for p in points], [p[1] for p in points]
-    if len(points) >= 3 and len(set(cvs)) > 1 and len(set(gains)) > 1:
-        rho, p = spearmanr(cvs, gains)
-        text = f"Spearman rank correlation over {len(points)} datasets: {rho:.2f} (p = {p:.2f})."
-    elif len(points) >= 3:
+    cvs, gains = [point[0] for point in points], [point[1] for point in points]
+    if len(points) < 3:
+        text = f"{len(points)} partially observable MuJoCo datasets have both variants so far; a rank correlation needs 3."
+    elif len(set(cvs)) == 1 or len(set(gains)) == 1:
         text = f"The {len(points)} datasets' CVs or gains are all equal, so a rank correlation is undefined."
     else:
-        text = f"{len(points)} partially observable MuJoCo datasets have both variants so far; a rank correlation needs 3."
+        rho, p = spearmanr(cvs, gains)
+        text = f"Spearman rank correlation over {len(points)} datasets: {rho:.2f} (p = {p:.2f})."
     return save(fig, "figure5_gain_against_cv.png", figures), text
 
 
