@@ -174,6 +174,11 @@ def protocol() -> str:
   state (`--obs-convention raw`), except where a row says otherwise.
 - **Datasets:** our own, rolled out of behaviour policies trained here (docs/datasets.md); the paper's
   values come from its own datasets, so compare normalised scores and the direction of each gain.
+- **Dataset rebuilds:** a dataset is rolled out on the machine that trains on it. The rollout is
+  bit-identical on one machine, not across CPUs with other vector instructions (a rounding difference
+  in the policy's forward pass grows through the dynamics), so runs made on two machines can see two
+  samples of the same behaviour policies. Each run records its dataset (`dataset.json`) and is
+  normalised by its own dataset's mean; a row whose runs saw different rollouts lists each one.
 - Each cell: mean +- std over seeds (number of seeds). Mean and max: the dataset's episode returns.
 """
 
@@ -189,7 +194,8 @@ def main_table(table: dict, normalised: bool) -> str:
         ("---|" if normalised else "---|---|") * len(COLUMNS) + "\n"
     lines = []
     for (task, dataset), columns in sorted(rows.items(), key=lambda kv: row_key(*kv[0])):
-        card = next(iter(columns.values()))[0].dataset
+        cards = sorted({(round(r.dataset["return_mean"], 1), round(r.dataset["return_max"], 1))
+                        for runs in columns.values() for r in runs})
         paper = PAPER_TABLE_1.get((task, dataset))
         cells = []
         for i, column in enumerate(COLUMNS):
@@ -198,7 +204,8 @@ def main_table(table: dict, normalised: bool) -> str:
                 cells += [fmt([r.normalised for r in runs], 3)]
             else:
                 cells += [fmt([r.score for r in runs]), f"{paper[i][0]:.1f} +- {paper[i][1]:.1f}" if paper else ""]
-        lines.append(f"| {task} {dataset} | {card['return_mean']:.1f} / {card['return_max']:.1f} | " + " | ".join(cells) + " |")
+        cards = " or ".join(f"{mean:.1f} / {top:.1f}" for mean, top in cards)  # several: rollouts on different CPUs
+        lines.append(f"| {task} {dataset} | {cards} | " + " | ".join(cells) + " |")
     return header + "\n".join(lines) + "\n"
 
 

@@ -81,6 +81,16 @@ def test_aggregates_take_the_largest_block_of_cases_by_seeds(study):
     assert "CVs or gains are all equal, so a rank correlation is undefined" in text  # every CV here is 0.3
 
 
+def test_a_row_whose_runs_saw_different_rollouts_lists_each_dataset(study):
+    """Seed 3 trained on a rebuild of the dataset (another CPU): the row names both datasets, and the run is
+    normalised by its own dataset's mean."""
+    write_run(study, "b3c__hc-k1__e__3", "hc-k1", "e", 3, [100, 200, 300], False, dataset_mean=800.0)
+    text = results.report(str(study), reps=400)
+    assert any(line.startswith("| hc-k1 e | 800.0 / 2000.0 or 1000.0 / 2000.0 |") for line in text.splitlines())
+    assert any(line.startswith("| hc-k1 e-m2 | 1000.0 / 2000.0 |") for line in text.splitlines())
+    assert results.read_run(str(study / "b3c__hc-k1__e__3")).normalised == pytest.approx(200 / 800)
+
+
 def test_the_same_results_give_the_same_bytes(study):
     first = results.report(str(study), reps=400)
     figures = {name: (study / "figures" / name).read_bytes() for name in os.listdir(study / "figures")}
