@@ -307,6 +307,11 @@ def status(runs: list[Run]) -> str:
 # figures
 
 
+def dataset_mean_of(runs: list, key: str) -> float:
+    """A dataset statistic averaged over the runs (runs made on different CPUs saw different rollouts)."""
+    return float(np.mean([r.dataset[key] for r in runs]))
+
+
 def save(fig, name: str, figures: str) -> str:
     """Write a PNG with no software or date stamp (the same figure gives the same bytes); its path from RESULTS.md."""
     path = os.path.join(figures, name)
@@ -325,7 +330,7 @@ def learning_curves(table: dict, figures: str, plt) -> str:
             y = np.array([[e[1] for e in r.evaluations] for r in runs if len(r.evaluations) == len(x)])
             line, = ax.plot(x, y.mean(0), label=f"{LABELS[column]} ({len(y)})")
             ax.fill_between(x, y.min(0), y.max(0), alpha=0.2, color=line.get_color())
-        ax.axhline(next(iter(table[case].values()))[0].dataset["return_mean"], color="k", ls=":", lw=1)
+        ax.axhline(dataset_mean_of(sum(table[case].values(), []), "return_mean"), color="k", ls=":", lw=1)
         ax.set_title(" ".join(filter(None, (LABELS[case[0]], *case[1:]))), fontsize=9)
         ax.legend(fontsize=7)
     for ax in axes.flat[len(cases):]:
@@ -344,7 +349,7 @@ def figure_4(table: dict, figures: str, plt) -> str:
         for column in COLUMNS:
             scores = [np.mean([r.normalised for r in table[c][column]]) for c in cases if table[c].get(column)]
             means.append(np.mean(scores) if scores else 0.0)
-            ratios += [table[c][column][0].dataset["return_max"] / table[c][column][0].dataset["return_mean"]
+            ratios += [dataset_mean_of(table[c][column], "return_max") / dataset_mean_of(table[c][column], "return_mean")
                        for c in cases if table[c].get(column)]
         ax.bar([LABELS[c] for c in COLUMNS], means, color=["tab:blue", "tab:red", "tab:blue", "tab:red"],
                alpha=0.8, hatch=["", "", "//", "//"])
@@ -366,9 +371,8 @@ def figure_5(table: dict, figures: str, plt) -> tuple[str, str]:
     for (family, task, dataset, setting), columns in sorted(table.items()):
         if family == "b3c" and setting == "" and task not in FULLY_OBSERVABLE and task.startswith(("hc", "sw")) \
                 and columns.get("b3c") and columns.get("b3c_coda"):
-            card = columns["b3c"][0].dataset
             gain = np.mean([r.normalised for r in columns["b3c_coda"]]) - np.mean([r.normalised for r in columns["b3c"]])
-            points.append((card["cv"], gain, f"{task} {dataset}"))
+            points.append((dataset_mean_of(columns["b3c"] + columns["b3c_coda"], "cv"), gain, f"{task} {dataset}"))
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for cv, gain, label in points:
         ax.scatter(cv, gain, color="tab:red")
