@@ -349,8 +349,8 @@ def figure_4(table: dict, figures: str, plt) -> str:
         for column in COLUMNS:
             scores = [np.mean([r.normalised for r in table[c][column]]) for c in cases if table[c].get(column)]
             means.append(np.mean(scores) if scores else 0.0)
-            ratios += [dataset_mean_of(table[c][column], "return_max") / dataset_mean_of(table[c][column], "return_mean")
-                       for c in cases if table[c].get(column)]
+            ratios += [dataset_mean_of(table[c][column], "return_max") /
+                       dataset_mean_of(table[c][column], "return_mean") for c in cases if table[c].get(column)]
         ax.bar([LABELS[c] for c in COLUMNS], means, color=["tab:blue", "tab:red", "tab:blue", "tab:red"],
                alpha=0.8, hatch=["", "", "//", "//"])
         ax.axhline(1.0, color="k", ls=":", label="dataset mean")
