@@ -194,8 +194,8 @@ def main_table(table: dict, normalised: bool) -> str:
         ("---|" if normalised else "---|---|") * len(COLUMNS) + "\n"
     lines = []
     for (task, dataset), columns in sorted(rows.items(), key=lambda kv: row_key(*kv[0])):
-        cards = sorted({(round(r.dataset["return_mean"], 1), round(r.dataset["return_max"], 1))
-                        for runs in columns.values() for r in runs})
+        rollouts = sorted({(round(r.dataset["return_mean"], 1), round(r.dataset["return_max"], 1))
+                           for runs in columns.values() for r in runs})  # several: rollouts on different CPUs
         paper = PAPER_TABLE_1.get((task, dataset))
         cells = []
         for i, column in enumerate(COLUMNS):
@@ -204,8 +204,8 @@ def main_table(table: dict, normalised: bool) -> str:
                 cells += [fmt([r.normalised for r in runs], 3)]
             else:
                 cells += [fmt([r.score for r in runs]), f"{paper[i][0]:.1f} +- {paper[i][1]:.1f}" if paper else ""]
-        cards = " or ".join(f"{mean:.1f} / {top:.1f}" for mean, top in cards)  # several: rollouts on different CPUs
-        lines.append(f"| {task} {dataset} | {cards} | " + " | ".join(cells) + " |")
+        mean_max = " or ".join(f"{mean:.1f} / {top:.1f}" for mean, top in rollouts)
+        lines.append(f"| {task} {dataset} | {mean_max} | " + " | ".join(cells) + " |")
     return header + "\n".join(lines) + "\n"
 
 
