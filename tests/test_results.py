@@ -102,3 +102,20 @@ def test_a_folder_of_another_script_is_refused(tmp_path):
     write_run(tmp_path, "sac__hc__e__0", "hc", "e", 0, [1, 2, 3], False)
     with pytest.raises(ValueError, match="starts with one of"):
         results.read_runs(str(tmp_path))
+
+
+def test_the_readme_results_table_is_what_results_holds():
+    """Every row of the README's Results table restates results/: scores, message evaluations and the paper."""
+    table = results.by_case(results.read_runs())
+    with open(os.path.join(os.path.dirname(results.RESULTS), "README.md")) as f:
+        rows = [line.strip().strip("|").split("|") for line in f if line.startswith(("| B3C |", "| OMIGA |"))]
+    assert rows, "the README has no Results rows"
+    for algorithm, case, without, with_comm, messages, paper in [[cell.strip() for cell in row] for row in rows]:
+        family, (task, dataset) = algorithm.lower(), case.split(" ")
+        columns, paper_values = table[(family, task, dataset, "")], results.PAPER_TABLE_1[(task, dataset)]
+        coda = columns[f"{family}_coda"]
+        own, shuffled = (sum(r.messages[kind][0] for r in coda) / len(coda) for kind in ("own", "shuffled"))
+        base_paper, coda_paper = (paper_values[results.COLUMNS.index(c)][0] for c in (family, f"{family}_coda"))
+        assert [without, with_comm, messages, paper] == [
+            results.fmt([r.score for r in columns[family]]), results.fmt([r.score for r in coda]),
+            f"{own:.1f} / {shuffled:.1f}", f"{base_paper:.1f} / {coda_paper:.1f}"], f"README row {algorithm} {case}"
