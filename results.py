@@ -270,6 +270,33 @@ def message_table(runs: list[Run]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def alpha_sweep(runs: list[Run]) -> dict:
+    """(task, dataset) -> column -> alpha -> scores, for every B3C case run off Table 2's alpha. Only the seeds
+    the sweep ran count, at Table 2's alpha too, so that every alpha is compared on the same seeds."""
+    swept = defaultdict(set)  # (task, dataset, column) -> seeds run at some other alpha
+    for r in runs:
+        if r.complete and r.setting.startswith("alpha") and r.column in ("b3c", "b3c_coda"):
+            swept[(r.args["task"], r.args["dataset"], r.column)].add(r.seed)
+    sweep = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    for r in runs:
+        task, dataset = r.args["task"], r.args["dataset"]
+        if r.complete and r.seed in swept.get((task, dataset, r.column), ()) and \
+                (r.setting == "" or r.setting.startswith("alpha")):
+            alpha = float(r.setting[5:]) if r.setting else table_2_alpha(task, dataset)
+            sweep[(task, dataset)][r.column][alpha].append(r.score)
+    return sweep
+
+
+def alpha_table(sweep: dict) -> str:
+    lines = ["| task-dataset | alpha | B3C | B3C+CODA |", "|---|---|---|---|"]
+    for (task, dataset), columns in sorted(sweep.items()):
+        for alpha in sorted({a for alphas in columns.values() for a in alphas}):
+            label = f"{alpha:g}" + (" (Table 2)" if alpha == table_2_alpha(task, dataset) else "")
+            lines.append(f"| {task} {dataset} | {label} | " + " | ".join(
+                fmt(columns.get(column, {}).get(alpha, [])) for column in ("b3c", "b3c_coda")) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def settings_table(table: dict) -> str:
     """Cases run off the protocol's settings (an alpha sweep, another observation convention)."""
     cases = sorted(c for c in table if c[3] != "")
@@ -391,16 +418,10 @@ def figure_5(table: dict, figures: str, plt) -> tuple[str, str]:
     return save(fig, "figure5_gain_against_cv.png", figures), text
 
 
-def figure_3(table: dict, runs: list[Run], figures: str, plt) -> str:
-    cases = sorted({(r.args["task"], r.args["dataset"]) for r in runs if r.complete and r.setting.startswith("alpha")})
-    fig, axes = plt.subplots(1, max(len(cases), 1), figsize=(4.5 * max(len(cases), 1), 3.2), squeeze=False)
-    for ax, (task, dataset) in zip(axes.flat, cases):
-        for column in ("b3c", "b3c_coda"):
-            alphas = defaultdict(list)
-            for r in runs:
-                if r.complete and r.column == column and (r.args["task"], r.args["dataset"]) == (task, dataset) and \
-                        (r.setting == "" or r.setting.startswith("alpha")):
-                    alphas[float(r.setting[5:]) if r.setting else table_2_alpha(task, dataset)].append(r.score)
+def figure_3(sweep: dict, figures: str, plt) -> str:
+    fig, axes = plt.subplots(1, len(sweep), figsize=(4.5 * len(sweep), 3.2), squeeze=False)
+    for ax, ((task, dataset), columns) in zip(axes.flat, sorted(sweep.items())):
+        for column, alphas in columns.items():
             xs = sorted(alphas)
             ax.plot(xs, [np.mean(alphas[x]) for x in xs], marker="o", label=LABELS[column])
         ax.set_xscale("log", base=2)
@@ -447,8 +468,11 @@ def report(root: str = RESULTS, reps: int = 5000) -> str:
                   f"\n![normalised scores, as the paper's Fig. 4]({figure_4(table, figures, plt)})\n"]
         path, text = figure_5(table, figures, plt)
         parts += [f"\n![communication gain against CV, as the paper's Fig. 5]({path})\n\n{text}\n"]
-        if any(r.setting.startswith("alpha") for r in runs):
-            parts += [f"\n![score against alpha, as the paper's Fig. 3]({figure_3(table, runs, figures, plt)})\n"]
+        sweep = alpha_sweep(runs)
+        if sweep:
+            parts += ["\n## Score against alpha (the paper's Fig. 3)\n\nB3C's RL coefficient alpha (Eq. 7; a higher alpha "
+                      "weighs the critic more against behaviour cloning), on the seeds the sweep ran.\n\n",
+                      alpha_table(sweep), f"\n![score against alpha, as the paper's Fig. 3]({figure_3(sweep, figures, plt)})\n"]
         plt.close("all")
     analysis = os.path.join(root, "analysis.md")
     if os.path.exists(analysis):

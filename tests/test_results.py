@@ -119,3 +119,12 @@ def test_the_readme_results_table_is_what_results_holds():
         assert [without, with_comm, messages, paper] == [
             results.fmt([r.score for r in columns[family]]), results.fmt([r.score for r in coda]),
             f"{own:.1f} / {shuffled:.1f}", f"{base_paper:.1f} / {coda_paper:.1f}"], f"README row {algorithm} {case}"
+
+
+def test_the_alpha_sweep_compares_every_alpha_on_the_seeds_it_ran(study):
+    """Seeds 0 and 1 ran at Table 2's alpha (4 on hc-k1 m2), only seed 0 at alpha 8: the Table 2 cell is seed 0's."""
+    write_run(study, "b3c__hc-k1__m2__0", "hc-k1", "m2", 0, [10, 20, 30], False)
+    write_run(study, "b3c__hc-k1__m2__1", "hc-k1", "m2", 1, [100, 200, 300], False)
+    text = results.report(str(study), reps=400)
+    assert "| hc-k1 m2 | 4 (Table 2) | 20.0 (1) |  |" in text
+    assert "| hc-k1 m2 | 8 | 2.0 (1) |  |" in text
