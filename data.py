@@ -227,7 +227,7 @@ def load_npz(path: str) -> Dataset:
     except ValueError:
         raise
     except Exception as error:  # truncated zip, bad CRC, ...
-        raise ValueError(f"{path} is damaged ({type(error).__name__}: {error}); delete it to rebuild it") from error
+        raise ValueError(f"{path} is damaged ({type(error).__name__}: {error})") from error
     refuse_non_finite(arrays, path)
     return Dataset(**arrays, info=info)
 
@@ -275,13 +275,43 @@ def _exclusive(lock_path: str):
         yield
 
 
+def check(task: str, dataset: str):
+    """Whether `load(task, dataset)` can start, without building anything: the task is known, a file exists,
+    and a dataset name has every behaviour policy it is rolled out of. Raises ValueError with one line."""
+    envs.parse_task(task)
+    if dataset.endswith((".hdf5", ".h5", ".npz")):
+        if not os.path.isfile(dataset):
+            raise ValueError(f"--dataset {dataset}: no such file")
+        return
+    if dataset not in MIXTURES and dataset not in QUALITIES:
+        raise ValueError(f"unknown dataset {dataset!r}: use a quality {QUALITIES}, a mixture {tuple(MIXTURES)}, "
+                         f"or a path to a .npz or .hdf5 file")
+    for quality in MIXTURES[dataset][0] if dataset in MIXTURES else (dataset,):
+        try:
+            policy_paths(task, quality)
+        except FileNotFoundError as error:
+            raise ValueError(f"--dataset {dataset} needs the {quality!r} behaviour policy of {task!r}: {error}") from None
+
+
+def refuse_unusable(dataset: Dataset, source: str):
+    """A file with no rows, or with no episode end, has no transitions or no return to normalise scores by."""
+    if len(dataset.reward) == 0:
+        raise ValueError(f"{source} holds no rows")
+    if not len(dataset.episode_returns()):
+        raise ValueError(f"{source} has no episode end (no row is terminated or truncated), so no episode "
+                         f"return to normalise scores by")
+
+
 def load(task: str, dataset: str, episodes: int | None = None, seed: int = 0) -> Dataset:
     """A paper dataset by quality or mixture name, or a file (.npz of `save`, or a published .hdf5)."""
     envs.parse_task(task)  # unknown task: clear error first
     if dataset.endswith((".hdf5", ".h5")):
-        return load_hdf5(dataset, task)
+        loaded = load_hdf5(dataset, task)
+        refuse_unusable(loaded, dataset)
+        return loaded
     if dataset.endswith(".npz"):
         loaded = load_npz(dataset)
+        refuse_unusable(loaded, dataset)
         _check_dims(loaded, task, dataset)
         return loaded
     if dataset in MIXTURES:
@@ -350,7 +380,7 @@ def refuse_non_finite(arrays: dict, source: str):
     """A ValueError naming the first key and row that hold NaN or inf."""
     for name, x in arrays.items():
         if np.issubdtype(x.dtype, np.floating):
-            bad = ~np.isfinite(x.reshape(len(x), -1)).all(1)
+            bad = ~np.isfinite(x.reshape(len(x), -1)).all(1) if len(x) else np.zeros(0, bool)
             if bad.any():
                 raise ValueError(f"{source}: key {name!r} holds NaN or inf, first in row {int(np.argmax(bad))} "
                                  f"(of {len(x)}); repair the file or rebuild the dataset")
@@ -463,6 +493,14 @@ class ReplayBuffer:
 
 # ---------------------------------------------------------------------------------------------------
 # dataset card
+
+
+def fingerprint(dataset: Dataset) -> str:
+    """A content hash of the rows: two rollouts of the same policies on different CPUs differ here."""
+    digest = hashlib.sha256()
+    for name in FIELDS:
+        digest.update(np.ascontiguousarray(getattr(dataset, name)).tobytes())
+    return digest.hexdigest()[:16]
 
 
 def card(dataset: Dataset) -> dict:

@@ -12,6 +12,8 @@ policy objective (Eq. 6). Q, V and the mixer never see messages.
 """
 
 import csv
+import fcntl
+import io
 import json
 import math
 import os
@@ -27,6 +29,8 @@ import tyro
 
 import data
 import envs
+
+SCRIPT, RUN_PREFIX = "omiga_coda.py", "omiga"  # this file, and the start of its run names
 
 
 @dataclass
@@ -315,136 +319,74 @@ class OMIGA:
             getattr(self, name).load_state_dict(value)
 
 
-def choose_device(name: str) -> torch.device:
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ValueError("--device cuda: no CUDA device is available; use --device cpu")
-    return torch.device(name)
+def argument_problems(args: Args) -> list[str]:
+    """Every bad argument of a training run, one line each naming it, its value and what is allowed."""
+    problems = common_argument_problems(args)
+    if not args.alpha > 0:
+        problems.append(f"--alpha {args.alpha}: must be positive (it divides the advantage in Eq. 2)")
+    if not 1e-7 <= args.action_eps < 1:  # below 1e-7, 1 - action_eps rounds to 1 in float32 and atanh is infinite
+        problems.append(f"--action-eps {args.action_eps}: must lie in (0, 1) and be at least 1e-7 (float32 rounds "
+                        f"1 - action_eps to 1 below that), e.g. 1e-3 (default) or 1e-7 (official)")
+    if args.mixer_hidden < 1:
+        problems.append(f"--mixer-hidden {args.mixer_hidden}: must be at least 1")
+    return problems
 
 
-def stop_if_diverged(means: dict, networks, iteration: int, checkpoint_path: str, checkpoint_iteration: int):
-    """Stop the run with one message when a logged loss or a weight is NaN or inf, before anything is saved."""
-    bad = [name for name, value in means.items() if not math.isfinite(value)]
-    if not bad and all(torch.isfinite(p).all() for network in networks for p in network.parameters()):
+def make_learner(args: Args, n_agents, obs_dim, act_dim, state_dim, device, buffer: data.ReplayBuffer):
+    """OMIGA(+CODA); also returns what was in effect."""
+    print(f"alpha {args.alpha}, action_eps {args.action_eps}")
+    learner = OMIGA(args, n_agents, obs_dim, act_dim, state_dim, device)
+    return learner, {"alpha": args.alpha, "action_eps": args.action_eps}
+
+
+def train(args: Args):
+    """Load the dataset, train, evaluate every --eval-every iterations, and keep the run's record in runs/<run>/.
+    Each evaluation writes, in this order, its metrics.csv row, model.pt and checkpoint.pt: a run killed
+    between two writes resumes from the previous checkpoint and rewrites the same rows."""
+    run_dir = os.path.join("runs", args.run_name or f"{RUN_PREFIX}{'_coda' if args.comm else ''}__{args.task}__"
+                                                     f"{os.path.basename(args.dataset)}__{args.seed}")
+    lock = hold_run_lock(run_dir)  # noqa: F841 (held until this process ends)
+    checkpoint_path, metrics_path = os.path.join(run_dir, "checkpoint.pt"), os.path.join(run_dir, "metrics.csv")
+    checkpoint = open_checkpoint(checkpoint_path, args)
+    if checkpoint is not None and checkpoint["iteration"] >= args.iterations:
+        print(f"{run_dir} is finished: its checkpoint is at iteration {checkpoint['iteration']:,}")
         return
-    last = (f"the last good checkpoint is {checkpoint_path} (iteration {checkpoint_iteration})" if checkpoint_iteration
-            else "no checkpoint was written")
-    raise SystemExit(f"training diverged at iteration {iteration}: {', '.join(bad) or 'the weights'} not finite; "
-                     f"{last}. Try a smaller --learning-rate.")
-
-
-def save_atomic(obj, path):
-    tmp = f"{path}.tmp"
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
-def keep_log_rows_up_to(path, column, last):
-    """On resume, drop the log rows written after the checkpoint, so that no iteration appears twice."""
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    kept = rows[:1] + [row for row in rows[1:] if int(row[rows[0].index(column)]) <= last]
-    with open(f"{path}.tmp", "w", newline="") as f:
-        csv.writer(f).writerows(kept)
-    os.replace(f"{path}.tmp", path)
-
-
-def save_model(path, actor, args: Args, n_agents, obs_dim, act_dim, obs_transform, dataset_return_mean, iteration):
-    """The actor and what evaluating it needs: its sizes, the observation convention, the normaliser of scores."""
-    save_atomic({"actor": actor.state_dict(), "args": asdict(args), "n_agents": n_agents, "obs_dim": obs_dim,
-                 "act_dim": act_dim, "obs_transform": obs_transform, "dataset_return_mean": dataset_return_mean,
-                 "iteration": iteration}, path)
-
-
-def load_model(path: str, device: torch.device):
-    """The actor of a model.pt and what evaluating it needs."""
-    saved = torch.load(path, map_location=device, weights_only=False)
-    a = Args(**saved["args"])
-    actor = Actor(saved["n_agents"], saved["obs_dim"], saved["act_dim"], a.hidden, a.comm, a.message_dim, a.heads)
-    actor.load_state_dict(saved["actor"])
-    return actor.to(device).eval(), saved
-
-
-def benchmark(args: Args, learner, buffer: data.ReplayBuffer, iterations=300):
-    for _ in range(30):  # warm-up
-        learner.update(buffer.sample(args.batch_size))
-    if learner.device.type == "cuda":
-        torch.cuda.synchronize()
-    start = time.perf_counter()
-    for _ in range(iterations):
-        metrics = learner.update(buffer.sample(args.batch_size))
-    next(iter(metrics.values())).item()  # waits for the device
-    seconds = time.perf_counter() - start
-    print(f"benchmark {args.task} comm={args.comm} bf16={args.bf16} device={learner.device} "
-          f"threads={torch.get_num_threads()}: {iterations / seconds:.1f} iterations/s")
-
-
-if __name__ == "__main__":
-    args = tyro.cli(Args)
     device = choose_device(args.device)
-    if args.threads:
-        torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     np.random.seed(args.seed)
-    if args.eval_only:  # the task and network come from the saved model
-        actor, saved = load_model(args.eval_only, device)
-        task = saved["args"]["task"]
-        episodes = args.eval_episodes or (100 if task.startswith("pp-") else 32)
-        mean, std = evaluate(actor, task, episodes, args.seed, device, saved["obs_transform"], args.bf16, args.messages)
-        print(f"{args.eval_only} ({task}, messages {args.messages}): return {mean:.1f} +- {std:.1f} over {episodes} "
-              f"episodes, normalised score {mean / saved['dataset_return_mean']:.3f}")
-        raise SystemExit
-
-    envs.parse_task(args.task)  # an unknown task fails before any work
-    if not 1e-7 <= args.action_eps < 1:  # below 1e-7, 1 - action_eps rounds to 1 in float32 and atanh is infinite
-        raise ValueError(f"--action-eps {args.action_eps}: must lie in (0, 1) and be at least 1e-7 (float32 rounds "
-                         f"1 - action_eps to 1 below that), e.g. 1e-3 (default) or 1e-7 (official)")
     env_sizes = envs.make(args.task, 1)
-    N, obs_dim, act_dim, state_dim = env_sizes.n_agents, env_sizes.obs_dim, env_sizes.act_dim, env_sizes.state_dim
+    N, act_dim, state_dim = env_sizes.n_agents, env_sizes.act_dim, env_sizes.state_dim
     episodes = args.eval_episodes or (100 if args.task.startswith("pp-") else 32)
-    if args.benchmark:  # the update's speed depends on the sizes only
-        dataset = data.random_dataset(args.task, episodes=100, episode_length=1000, seed=args.seed)
-    else:
+    try:
         dataset = data.load(args.task, args.dataset, args.dataset_episodes)
-    if args.obs_convention == "omiga":
-        dataset = data.with_omiga_obs(dataset, args.task)
-    obs_transform = dataset.info.get("obs_transform")
-    dataset_card = data.card(dataset) if not args.benchmark else None
-    obs_dim = dataset.obs.shape[-1]  # OMIGA's convention differs from the environment's
+        if args.obs_convention == "omiga":
+            dataset = data.with_omiga_obs(dataset, args.task)
+    except (ValueError, FileNotFoundError) as error:
+        raise SystemExit(f"error: {error}") from None
+    obs_transform, obs_dim = dataset.info.get("obs_transform"), dataset.obs.shape[-1]  # OMIGA's convention differs
+    dataset_card = data.card(dataset) | {"task": args.task, "dataset": args.dataset, "fingerprint": data.fingerprint(dataset)}
+    if checkpoint is not None and checkpoint["dataset"] != dataset_card:
+        raise SystemExit(f"--resume {run_dir}: the dataset differs from the one the run trained on (a rebuild on "
+                         f"another CPU?): {checkpoint['dataset']} against {dataset_card}")
     buffer = data.ReplayBuffer(dataset, device, seed=args.seed, time_limits_terminal=args.time_limits_terminal)
     del dataset
-    print(f"dataset {args.task} {'random (benchmark)' if args.benchmark else args.dataset}: {len(buffer.transitions):,} transitions, "
+    print(f"dataset {args.task} {args.dataset}: {len(buffer.transitions):,} transitions, "
           f"return mean {buffer.return_mean:.1f}, max {buffer.return_max:.1f}")
-    print(f"alpha {args.alpha}, action_eps {args.action_eps}")
-    learner = OMIGA(args, N, obs_dim, act_dim, state_dim, device)
+    learner, _ = make_learner(args, N, obs_dim, act_dim, state_dim, device, buffer)
 
-    if args.benchmark:
-        benchmark(args, learner, buffer)
-        raise SystemExit
-    run_name = args.run_name or f"omiga{'_coda' if args.comm else ''}__{args.task}__{os.path.basename(args.dataset)}__{args.seed}"
-    run_dir = os.path.join("runs", run_name)
-    os.makedirs(run_dir, exist_ok=True)
-    with open(os.path.join(run_dir, "dataset.json"), "w") as f:  # the statistics results are reported with
-        json.dump(dataset_card | {"task": args.task, "dataset": args.dataset}, f, indent=1)
-    checkpoint_path, metrics_path = os.path.join(run_dir, "checkpoint.pt"), os.path.join(run_dir, "metrics.csv")
-    start_iteration, seconds_before = 0, 0.0
-    if args.resume:
-        if not os.path.exists(checkpoint_path):
-            raise FileNotFoundError(f"--resume: no checkpoint at {checkpoint_path}; run once without --resume first")
-        checkpoint = torch.load(checkpoint_path, map_location=device, weights_only=False)
+    header = ["iteration", "seconds", *learner.metrics, "eval_return_mean", "eval_return_std", "normalized_score",
+              "iterations_per_second"]
+    start_iteration, seconds_before, rows = 0, 0.0, [header]
+    if checkpoint is not None:
         learner.load_state_dict(checkpoint["learner"])
-        buffer.generator.set_state(checkpoint["sampler_rng"].cpu())
-        torch.set_rng_state(checkpoint["torch_rng"].cpu())
-        start_iteration, seconds_before = checkpoint["iteration"], checkpoint.get("seconds", 0.0)
-        keep_log_rows_up_to(metrics_path, "iteration", start_iteration)
-        print(f"resumed {run_dir} at iteration {start_iteration}")
-    else:
-        with open(os.path.join(run_dir, "args.md"), "w") as f:
-            f.write("| argument | value |\n|---|---|\n" + "\n".join(f"| {k} | {v} |" for k, v in asdict(args).items()) + "\n")
-        with open(metrics_path, "w", newline="") as f:
-            csv.writer(f).writerow(["iteration", "seconds", *learner.metrics, "eval_return_mean", "eval_return_std",
-                                    "normalized_score", "iterations_per_second"])
+        buffer.generator.set_state(checkpoint["sampler_rng"])
+        torch.set_rng_state(checkpoint["torch_rng"])
+        start_iteration, seconds_before = checkpoint["iteration"], checkpoint["seconds"]
+        rows = log_rows_up_to(metrics_path, header, start_iteration)  # rows past the checkpoint are written again
+        print(f"resumed {run_dir} at iteration {start_iteration:,}")
+    write_text_atomic(os.path.join(run_dir, "args.md"), "| argument | value |\n|---|---|\n" +
+                      "".join(f"| {k} | {v} |\n" for k, v in asdict(args).items()))
+    write_text_atomic(os.path.join(run_dir, "dataset.json"), json.dumps(dataset_card, indent=1))
 
     start_time, window_start, window, totals = time.time() - seconds_before, time.time(), 0, {}
     checkpoint_iteration = start_iteration
@@ -461,20 +403,227 @@ if __name__ == "__main__":
         speed = window / (time.time() - window_start)
         print(f"iteration {iteration:>8,}  " + "  ".join(f"{k} {v:.4g}" for k, v in means.items()) + f"  {speed:.1f} it/s",
               flush=True)
-        row = ["", "", ""]
+        evaluation = ["", "", ""]
         if evaluating:
             mean, std = evaluate(learner.actor, args.task, episodes, args.seed, device, obs_transform, args.bf16)
-            row = [mean, std, mean / buffer.return_mean]  # normalised score: return / dataset mean return
-            print(f"iteration {iteration:>8,}  eval return {mean:.1f} +- {std:.1f}  normalised score {row[2]:.3f}",
-                  flush=True)
+            evaluation = [mean, std, mean / buffer.return_mean]  # normalised score: return / dataset mean return
+            print(f"iteration {iteration:>8,}  eval return {mean:.1f} +- {std:.1f}  normalised score "
+                  f"{evaluation[2]:.3f}", flush=True)
+        rows.append([iteration, round(time.time() - start_time, 1), *(means[k] for k in learner.metrics), *evaluation,
+                     round(speed, 1)])
+        write_rows_atomic(metrics_path, rows)
+        if evaluating:
             if args.save_model:
                 save_model(os.path.join(run_dir, "model.pt"), learner.actor, args, N, obs_dim, act_dim, obs_transform,
                            buffer.return_mean, iteration)
-            save_atomic({"learner": learner.state_dict(), "sampler_rng": buffer.generator.get_state(),
+            save_atomic({"script": SCRIPT, "args": asdict(args), "dataset": dataset_card,
+                         "learner": learner.state_dict(), "sampler_rng": buffer.generator.get_state(),
                          "torch_rng": torch.get_rng_state(), "iteration": iteration,
                          "seconds": time.time() - start_time}, checkpoint_path)
             checkpoint_iteration = iteration
-        with open(metrics_path, "a", newline="") as f:
-            csv.writer(f).writerow([iteration, round(time.time() - start_time, 1), *(means[k] for k in learner.metrics),
-                                    *row, round(speed, 1)])
         totals, window, window_start = {}, 0, time.time()
+
+
+def evaluate_saved_model(args: Args):
+    """--eval-only: the actor of a model.pt on its task, with the received messages of --messages."""
+    device = choose_device(args.device)
+    actor, saved = load_model(args.eval_only, device)
+    task = saved["args"]["task"]
+    episodes = args.eval_episodes or (100 if task.startswith("pp-") else 32)
+    if args.messages != "own" and actor.comm is None:
+        raise SystemExit(f"--messages {args.messages}: {args.eval_only} does not communicate (it was trained with "
+                         f"--no-comm); use --messages own")
+    mean, std = evaluate(actor, task, episodes, args.seed, device, saved["obs_transform"], args.bf16, args.messages)
+    print(f"{args.eval_only} ({task}, messages {args.messages}): return {mean:.1f} +- {std:.1f} over {episodes} "
+          f"episodes, normalised score {mean / saved['dataset_return_mean']:.3f}")
+
+
+# ---------------------------------------------------------------------------------------------------
+# What follows does not teach CODA: argument checks, the run folder's lock and files, device choice, the
+# divergence check and the benchmark. b3c_coda.py and omiga_coda.py hold the same copy (a test keeps it so).
+
+SCRIPTS = ("b3c_coda.py", "omiga_coda.py")
+# arguments a resumed run may change: they do not change what it computes
+CHANGEABLE_ON_RESUME = ("iterations", "threads", "device", "resume", "run_name", "log_every", "save_model",
+                        "eval_only", "messages", "benchmark")
+
+
+def common_argument_problems(args) -> list[str]:
+    """The checks both algorithms share; an empty list when every argument is allowed."""
+    problems = []
+    for name in ("iterations", "batch_size", "learning_rate", "eval_every", "log_every", "hidden", "grad_clip"):
+        if not getattr(args, name) > 0:
+            problems.append(f"--{name.replace('_', '-')} {getattr(args, name)}: must be positive")
+    if args.eval_episodes < 0:
+        problems.append(f"--eval-episodes {args.eval_episodes}: must be positive (or 0 for the task's default)")
+    if args.threads < 0:
+        problems.append(f"--threads {args.threads}: must be positive (or 0 for torch's default)")
+    if args.dataset_episodes is not None and args.dataset_episodes < 1:
+        problems.append(f"--dataset-episodes {args.dataset_episodes}: must be at least 1 (or left out)")
+    if not 0 <= args.gamma <= 1:
+        problems.append(f"--gamma {args.gamma}: must lie in [0, 1]")
+    if not 0 < args.tau <= 1:
+        problems.append(f"--tau {args.tau}: must lie in (0, 1]")
+    if args.comm and args.message_dim < 1:
+        problems.append(f"--message-dim {args.message_dim}: must be at least 1 with communication (or use --no-comm)")
+    if args.comm and (args.heads < 1 or args.message_dim % args.heads):
+        problems.append(f"--heads {args.heads}: must be at least 1 and divide --message-dim {args.message_dim}")
+    try:
+        data.check(args.task, args.dataset)  # the task is known and every behaviour policy the dataset needs exists
+    except ValueError as error:
+        problems.append(str(error))
+    return problems
+
+
+def hold_run_lock(run_dir: str):
+    """One writer per run folder: an exclusive OS lock on runs/<run>/run.lock, held until the process ends (the
+    OS releases it even on SIGKILL). A second process on the run exits at once, naming the holder's PID."""
+    os.makedirs(run_dir, exist_ok=True)
+    lock = open(os.path.join(run_dir, "run.lock"), "a+")
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        lock.seek(0)
+        raise SystemExit(f"{run_dir} is in use by process {lock.read().strip() or '(unknown)'}; wait for it to end "
+                         f"or stop it, or choose another --run-name") from None
+    lock.truncate(0)
+    lock.write(f"{os.getpid()}\n")
+    lock.flush()
+    return lock
+
+
+def load_file(path: str, what: str) -> dict:
+    """A model.pt or checkpoint.pt as data: weights_only=True runs no code a crafted file holds. One line on
+    any failure, naming the file."""
+    if not os.path.isfile(path):
+        raise SystemExit(f"{path}: no such file")
+    try:
+        saved = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # damaged zip, truncated file, or a pickle that asks to run code
+        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        if reason.startswith("Weights only load failed"):
+            reason = "it holds objects other than tensors and plain values; refused without loading them"
+        raise SystemExit(f"{path}: not a readable {what} ({reason})") from None
+    if not isinstance(saved, dict) or saved.get("script") not in SCRIPTS:
+        raise SystemExit(f"{path}: not a {what} written by {' or '.join(SCRIPTS)}")
+    if saved["script"] != SCRIPT:
+        raise SystemExit(f"{path} was trained by {saved['script']}: use it with {saved['script']}")
+    return saved
+
+
+def open_checkpoint(path: str, args) -> dict | None:
+    """With --resume, the checkpoint of the same run (every argument that changes the result as stored, and
+    --iterations no lower than the checkpoint's); without, None, refusing to overwrite an earlier run."""
+    if not args.resume:
+        if os.path.exists(path):
+            raise SystemExit(f"{os.path.dirname(path)} already holds a run ({path}): continue it with --resume, or "
+                             f"choose another --run-name")
+        return None
+    if not os.path.exists(path):
+        raise SystemExit(f"--resume: no checkpoint at {path}; run once without --resume first")
+    checkpoint = load_file(path, "checkpoint.pt")
+    given = asdict(args)
+    differences = [f"--{k.replace('_', '-')} {given[k]} (the run has {v})" for k, v in checkpoint["args"].items()
+                   if k not in CHANGEABLE_ON_RESUME and given.get(k) != v]
+    if args.iterations < checkpoint["iteration"]:
+        differences.append(f"--iterations {args.iterations} (the checkpoint is at {checkpoint['iteration']})")
+    if differences:
+        raise SystemExit(f"--resume {path}: not the same run: " + "; ".join(differences))
+    return checkpoint
+
+
+def write_text_atomic(path: str, text: str):
+    """Write to a temporary file of this process, then rename it: a reader never sees half a file."""
+    tmp = f"{path}.tmp.{os.getpid()}"
+    with open(tmp, "w", newline="") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def write_rows_atomic(path: str, rows: list[list]):
+    buffer = io.StringIO()
+    csv.writer(buffer).writerows(rows)
+    write_text_atomic(path, buffer.getvalue())
+
+
+def save_atomic(obj, path):
+    tmp = f"{path}.tmp.{os.getpid()}"
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def log_rows_up_to(path: str, header: list[str], last: int) -> list[list]:
+    """On resume, the rows of metrics.csv up to the checkpoint's iteration (those after it are written again)."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows or rows[0] != header:
+        raise SystemExit(f"--resume: {path} does not start with the header {','.join(header)}")
+    return rows[:1] + [row for row in rows[1:] if int(row[0]) <= last]
+
+
+def save_model(path, actor, args, n_agents, obs_dim, act_dim, obs_transform, dataset_return_mean, iteration):
+    """The actor and what evaluating it needs: its sizes, the observation convention, the normaliser of scores."""
+    save_atomic({"script": SCRIPT, "actor": actor.state_dict(), "args": asdict(args), "n_agents": n_agents,
+                 "obs_dim": obs_dim, "act_dim": act_dim, "obs_transform": obs_transform,
+                 "dataset_return_mean": dataset_return_mean, "iteration": iteration}, path)
+
+
+def load_model(path: str, device: torch.device):
+    """The actor of a model.pt and what evaluating it needs."""
+    saved = load_file(path, "model.pt")
+    a = Args(**saved["args"])
+    actor = Actor(saved["n_agents"], saved["obs_dim"], saved["act_dim"], a.hidden, a.comm, a.message_dim, a.heads)
+    actor.load_state_dict(saved["actor"])
+    return actor.to(device).eval(), saved
+
+
+def choose_device(name: str) -> torch.device:
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        raise SystemExit("--device cuda: no CUDA device is available; use --device cpu")
+    return torch.device(name)
+
+
+def stop_if_diverged(means: dict, networks, iteration: int, checkpoint_path: str, checkpoint_iteration: int):
+    """Stop the run with one message when a logged loss or a weight is NaN or inf, before anything is saved."""
+    bad = [name for name, value in means.items() if not math.isfinite(value)]
+    if not bad and all(torch.isfinite(p).all() for network in networks for p in network.parameters()):
+        return
+    last = (f"the last good checkpoint is {checkpoint_path} (iteration {checkpoint_iteration})" if checkpoint_iteration
+            else "no checkpoint was written")
+    raise SystemExit(f"training diverged at iteration {iteration}: {', '.join(bad) or 'the weights'} not finite; "
+                     f"{last}. Try a smaller --learning-rate.")
+
+
+def benchmark(args, iterations=300):
+    """The update alone (sampling + one training iteration) at the task's sizes, on random data."""
+    device = choose_device(args.device)
+    torch.manual_seed(args.seed)
+    env = envs.make(args.task, 1)
+    buffer = data.ReplayBuffer(data.random_dataset(args.task, episodes=100, episode_length=1000, seed=args.seed), device)
+    learner, _ = make_learner(args, env.n_agents, env.obs_dim, env.act_dim, env.state_dim, device, buffer)
+    for _ in range(30):  # warm-up
+        learner.update(buffer.sample(args.batch_size))
+    if learner.device.type == "cuda":
+        torch.cuda.synchronize()
+    start = time.perf_counter()
+    for _ in range(iterations):
+        metrics = learner.update(buffer.sample(args.batch_size))
+    next(iter(metrics.values())).item()  # waits for the device
+    seconds = time.perf_counter() - start
+    print(f"benchmark {args.task} comm={args.comm} bf16={args.bf16} device={learner.device} "
+          f"threads={torch.get_num_threads()}: {iterations / seconds:.1f} iterations/s")
+
+
+if __name__ == "__main__":
+    args = tyro.cli(Args)
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    if args.eval_only:  # the task and network come from the saved model
+        evaluate_saved_model(args)
+        raise SystemExit
+    problems = argument_problems(args)
+    if problems:  # before any work: no dataset is built for a run that cannot start
+        raise SystemExit("\n".join(f"error: {problem}" for problem in problems))
+    benchmark(args) if args.benchmark else train(args)

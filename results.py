@@ -88,8 +88,9 @@ class Run:
 
     @property
     def complete(self) -> bool:
-        return bool(self.evaluations) and self.evaluations[-1][0] >= int(self.args["iterations"]) and \
-            len(self.evaluations) >= 3
+        """Every evaluation of the protocol is there (read_metrics has checked where each one falls)."""
+        expected = evaluation_iterations(int(self.args["iterations"]), int(self.args["eval_every"]))
+        return len(self.evaluations) == len(expected) >= 3
 
     @property
     def score(self) -> float:
@@ -106,24 +107,62 @@ def read_args(path: str) -> dict:
     return {key.strip(): value.strip() for key, value in rows[1:]}
 
 
+def evaluation_iterations(iterations: int, eval_every: int) -> list[int]:
+    """Where a run of the protocol evaluates: every eval_every iterations, and at its last iteration."""
+    return list(range(eval_every, iterations + 1, eval_every)) + ([iterations] if iterations % eval_every else [])
+
+
+def read_metrics(path: str, iterations: int, eval_every: int) -> list[tuple[int, float, float, float]]:
+    """The evaluations (iteration, return mean, return std, normalised score) of a metrics.csv, after checking
+    that every row is whole, the iterations strictly increase and the evaluations fall where the protocol puts
+    them (a prefix of evaluation_iterations). Raises ValueError naming the file and the row."""
+    with open(path, newline="") as f:
+        text = f.read()
+    if text and not text.endswith("\n"):
+        raise ValueError(f"{path}: cut mid-line (row {text.count(chr(10))} has no line end)")
+    rows = list(csv.reader(text.splitlines()))
+    needed = ("iteration", "eval_return_mean", "eval_return_std", "normalized_score")
+    if not rows or any(name not in rows[0] for name in needed):
+        raise ValueError(f"{path}: the header lacks one of {needed}")
+    header, expected, evaluations, previous = rows[0], evaluation_iterations(iterations, eval_every), [], 0
+    column = {name: header.index(name) for name in needed}
+    for number, row in enumerate(rows[1:], 1):
+        if len(row) != len(header):
+            raise ValueError(f"{path}: row {number} has {len(row)} fields, the header {len(header)}")
+        try:
+            iteration = int(row[column["iteration"]])
+            values = [float(row[column[name]]) if row[column[name]] else None for name in needed[1:]]
+        except ValueError as error:
+            raise ValueError(f"{path}: row {number} is not numbers ({error})") from None
+        if iteration <= previous:
+            raise ValueError(f"{path}: row {number} is at iteration {iteration}, not after the previous row's {previous}")
+        previous = iteration
+        if all(v is None for v in values):
+            continue
+        if any(v is None for v in values):
+            raise ValueError(f"{path}: row {number} (iteration {iteration}) has only some of the evaluation columns")
+        if len(evaluations) >= len(expected) or iteration != expected[len(evaluations)]:
+            where = f"{expected[len(evaluations)]}" if len(evaluations) < len(expected) else "no further iteration"
+            raise ValueError(f"{path}: row {number} evaluates at iteration {iteration}, where the protocol "
+                             f"(--iterations {iterations}, --eval-every {eval_every}) evaluates at {where}")
+        evaluations.append((iteration, *values))
+    return evaluations
+
+
 def read_run(folder: str) -> Run:
     name = os.path.basename(folder)
     column = name.split("__")[0]
     if column not in COLUMNS:
         raise ValueError(f"{folder}: a run name starts with one of {COLUMNS}, not {column!r}")
-    evaluations = []
-    with open(os.path.join(folder, "metrics.csv"), newline="") as f:
-        for row in csv.DictReader(f):
-            if row["eval_return_mean"]:
-                evaluations.append((int(row["iteration"]), float(row["eval_return_mean"]),
-                                    float(row["eval_return_std"]), float(row["normalized_score"])))
+    args = read_args(os.path.join(folder, "args.md"))
+    evaluations = read_metrics(os.path.join(folder, "metrics.csv"), int(args["iterations"]), int(args["eval_every"]))
     with open(os.path.join(folder, "dataset.json")) as f:
         dataset = json.load(f)
     messages = {}
     if os.path.exists(os.path.join(folder, "messages.json")):
         with open(os.path.join(folder, "messages.json")) as f:
             messages = json.load(f)
-    return Run(name, column, read_args(os.path.join(folder, "args.md")), evaluations, dataset, messages)
+    return Run(name, column, args, evaluations, dataset, messages)
 
 
 def read_runs(root: str = RESULTS) -> list[Run]:
@@ -481,8 +520,22 @@ def report(root: str = RESULTS, reps: int = 5000) -> str:
     return "".join(parts)
 
 
+@dataclass
+class Args:
+    """Write RESULTS.md and results/figures/*.png from the run records in results/."""
+
+    reps: int = 5000
+    """bootstrap resamples of the aggregates' 95 % intervals"""
+
+
 if __name__ == "__main__":
-    text = report()
+    import tyro
+
+    args = tyro.cli(Args)
+    try:
+        text = report(reps=args.reps)
+    except ValueError as error:  # a record that fails the checks: name the file and the row, write nothing
+        raise SystemExit(f"error: {error}") from None
     path = os.path.join(os.path.dirname(RESULTS), "RESULTS.md")
     with open(f"{path}.tmp", "w") as f:
         f.write(text)

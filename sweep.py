@@ -13,7 +13,6 @@ to results/<run>/; for a +CODA run its final actor is also evaluated with shuffl
 (messages.json). `python results.py` then writes RESULTS.md from results/.
 """
 
-import csv
 import json
 import os
 import re
@@ -25,6 +24,8 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from itertools import product
 from typing import Literal
+
+import results
 
 ROOT = os.path.dirname(os.path.abspath(__file__))
 SCRIPTS = {"b3c": "b3c_coda.py", "omiga": "omiga_coda.py"}
@@ -99,49 +100,67 @@ def suite(name: str) -> list[Spec]:
 # one run
 
 
-def evaluations(metrics_path: str) -> list[tuple[int, float, float]]:
-    if not os.path.exists(metrics_path):
+def evaluations(folder: str) -> list[tuple[int, float, float, float]]:
+    """The evaluations of a run's record (results.read_metrics checks every row); [] before the first."""
+    if not os.path.exists(os.path.join(folder, "metrics.csv")) or not os.path.exists(os.path.join(folder, "args.md")):
         return []
-    with open(metrics_path, newline="") as f:
-        return [(int(r["iteration"]), float(r["eval_return_mean"]), float(r["eval_return_std"]))
-                for r in csv.DictReader(f) if r["eval_return_mean"]]
+    args = results.read_args(os.path.join(folder, "args.md"))
+    return results.read_metrics(os.path.join(folder, "metrics.csv"), int(args["iterations"]), int(args["eval_every"]))
 
 
 def finished(folder: str, iterations: int) -> bool:
-    done = evaluations(os.path.join(folder, "metrics.csv"))
+    done = evaluations(folder)
     return bool(done) and done[-1][0] >= iterations
+
+
+# The training process gets SIGKILL when the sweep ends, however it ends (Linux's PR_SET_PDEATHSIG, which exec
+# keeps); it exits at once if the sweep was already gone before that was set.
+LAUNCHER = ("import ctypes, os, signal, sys; ctypes.CDLL(None).prctl(1, signal.SIGKILL); "  # 1: PR_SET_PDEATHSIG
+            "os.getppid() == int(sys.argv[1]) or sys.exit('the sweep ended before this run started'); "
+            "os.execv(sys.executable, [sys.executable, *sys.argv[2:]])")
+
+
+def child(command: list[str]) -> list[str]:
+    """A command of this Python that ends with the sweep (on Linux; elsewhere as given)."""
+    return [sys.executable, "-c", LAUNCHER, str(os.getpid()), *command[1:]] if sys.platform == "linux" else command
 
 
 def message_scores(spec: Spec, run_dir: str, workdir: str, eval_episodes: int) -> dict:
     """The final actor's return with its own, shuffled and mean messages (the own from its last evaluation)."""
-    scores = {"own": list(evaluations(os.path.join(run_dir, "metrics.csv"))[-1][1:])}
+    scores = {"own": list(evaluations(run_dir)[-1][1:3])}
     for messages in ("shuffled", "mean"):
-        out = subprocess.run([sys.executable, os.path.join(ROOT, SCRIPTS[spec.algorithm]), "--eval-only",
-                              os.path.join(run_dir, "model.pt"), "--messages", messages, "--seed", str(spec.seed),
-                              "--threads", "1", "--eval-episodes", str(eval_episodes)],
+        out = subprocess.run(child([sys.executable, os.path.join(ROOT, SCRIPTS[spec.algorithm]), "--eval-only",
+                                    os.path.join(run_dir, "model.pt"), "--messages", messages, "--seed", str(spec.seed),
+                                    "--threads", "1", "--eval-episodes", str(eval_episodes)]),
                              cwd=workdir, capture_output=True, text=True, check=True).stdout
         mean, std = re.search(r"return (-?[\d.]+) \+- ([\d.]+)", out).groups()
         scores[messages] = [float(mean), float(std)]
     return scores
 
 
+def copy_atomic(source: str, target: str):
+    tmp = f"{target}.tmp.{os.getpid()}"
+    shutil.copyfile(source, tmp)
+    os.replace(tmp, target)
+
+
 def collect(spec: Spec, workdir: str, results_dir: str, eval_episodes: int = 0):
     """Copy a finished run's record to results/<run>/ (and its message evaluation for +CODA)."""
     run_dir, target = os.path.join(workdir, "runs", spec.name), os.path.join(results_dir, spec.name)
     os.makedirs(target, exist_ok=True)
-    for name in ("metrics.csv", "args.md", "dataset.json"):
-        shutil.copyfile(os.path.join(run_dir, name), os.path.join(target, name))
+    for name in ("args.md", "dataset.json", "metrics.csv"):  # metrics.csv last: it marks the record complete
+        copy_atomic(os.path.join(run_dir, name), os.path.join(target, name))
     if spec.comm and not os.path.exists(os.path.join(target, "messages.json")):
-        with open(os.path.join(target, "messages.json.tmp"), "w") as f:
+        with open(os.path.join(target, f"messages.json.tmp.{os.getpid()}"), "w") as f:
             json.dump(message_scores(spec, run_dir, workdir, eval_episodes), f, indent=1)
-        os.replace(os.path.join(target, "messages.json.tmp"), os.path.join(target, "messages.json"))
+        os.replace(os.path.join(target, f"messages.json.tmp.{os.getpid()}"), os.path.join(target, "messages.json"))
 
 
 def status(spec: Spec, workdir: str, results_dir: str, iterations: int) -> str:
     if finished(os.path.join(results_dir, spec.name), iterations) and \
             (not spec.comm or os.path.exists(os.path.join(results_dir, spec.name, "messages.json"))):
         return "done"
-    done = evaluations(os.path.join(workdir, "runs", spec.name, "metrics.csv"))
+    done = evaluations(os.path.join(workdir, "runs", spec.name))
     if done and done[-1][0] >= iterations:
         return "trained"
     return f"partial ({done[-1][0]:,})" if done else "todo"
@@ -149,26 +168,27 @@ def status(spec: Spec, workdir: str, results_dir: str, iterations: int) -> str:
 
 def run_one(spec: Spec, workdir: str, results_dir: str, iterations: int, eval_every: int, eval_episodes: int) -> dict:
     """Train (or resume) one run under workdir/runs/, then collect it. Never raises: a failure comes back with
-    its log's tail."""
+    its log's tail. The training script decides whether the run is finished (its final checkpoint is written)."""
     run_dir = os.path.join(workdir, "runs", spec.name)
     log_path = os.path.join(workdir, "logs", f"{spec.name}.log")
     os.makedirs(os.path.dirname(log_path), exist_ok=True)
     start = time.time()
     try:
+        command = spec.command(iterations, eval_every, eval_episodes)
+        if os.path.exists(os.path.join(run_dir, "checkpoint.pt")):
+            command.append("--resume")
+        with open(log_path, "a") as log:
+            result = subprocess.run(child(command), cwd=workdir, stdout=log, stderr=subprocess.STDOUT)
+        if result.returncode != 0:
+            with open(log_path) as log:
+                tail = "".join(log.readlines()[-15:])
+            return {"name": spec.name, "ok": False, "seconds": time.time() - start, "tail": tail}
         if not finished(run_dir, iterations):
-            command = spec.command(iterations, eval_every, eval_episodes)
-            if os.path.exists(os.path.join(run_dir, "checkpoint.pt")):
-                command.append("--resume")
-            with open(log_path, "a") as log:
-                result = subprocess.run(command, cwd=workdir, stdout=log, stderr=subprocess.STDOUT)
-            if result.returncode != 0:
-                with open(log_path) as log:
-                    tail = "".join(log.readlines()[-15:])
-                return {"name": spec.name, "ok": False, "seconds": time.time() - start, "tail": tail}
+            raise ValueError(f"{run_dir}/metrics.csv does not reach iteration {iterations:,}")
         collect(spec, workdir, results_dir, eval_episodes)
-    except Exception as error:  # a failed collection is reported like a failed run
+        done = evaluations(os.path.join(results_dir, spec.name))
+    except Exception as error:  # a failed collection or a refused record is reported like a failed run
         return {"name": spec.name, "ok": False, "seconds": time.time() - start, "tail": f"{type(error).__name__}: {error}"}
-    done = evaluations(os.path.join(run_dir, "metrics.csv"))
     return {"name": spec.name, "ok": True, "seconds": time.time() - start,
             "score": sum(e[1] for e in done[-3:]) / len(done[-3:])}
 
@@ -246,7 +266,10 @@ def report(result: dict, done: int, total: int, seconds: list[float], workers: i
 
 def main(args: Args) -> int:
     specs = specs_of(args)
-    states = {spec: status(spec, args.workdir, args.results_dir, args.iterations) for spec in specs}
+    try:
+        states = {spec: status(spec, args.workdir, args.results_dir, args.iterations) for spec in specs}
+    except ValueError as error:  # a record that fails the checks: say which file and row, run nothing
+        raise SystemExit(f"error: {error}") from None
     if args.dry_run:
         for spec in specs:
             print(f"{states[spec]:>18}  {spec.name}")

@@ -1,6 +1,8 @@
 """Shared fixtures: small untrained behaviour policies and tiny datasets rolled out of them."""
 
+import json
 import os
+import subprocess
 import sys
 
 import h5py
@@ -51,6 +53,72 @@ def tiny_hck1(policy_dir, tmp_path_factory):
     path = str(tmp_path_factory.mktemp("datasets") / "hc-k1-tiny.npz")
     data.save(dataset, path)
     return path
+
+
+@pytest.fixture(scope="session")
+def tiny_pp(policy_dir, tmp_path_factory):
+    """A 40-episode predator-prey dataset (2000 transitions): 50-step episodes make evaluation cheap."""
+    dataset = data.rollout("pp-0.5", [os.path.join(policy_dir, "pp-0.5", "e.pt")], episodes=40, seed=0, progress=False)
+    path = str(tmp_path_factory.mktemp("datasets") / "pp-tiny.npz")
+    data.save(dataset, path)
+    return path
+
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+# Runs a script once per job, each in a forked child of one process that imported torch and the project once
+# (a fresh interpreter spends seconds on imports). A job is [argv, kill_after]: with kill_after = [file, n],
+# the child dies as a SIGKILLed process would (os._exit: nothing flushed, nothing cleaned up) right after its
+# n-th rename onto that file, the last step of every atomic write. Child i writes stdout and stderr to
+# job<i>.out / job<i>.err in the working folder; the runner prints the exit statuses as JSON.
+WARM_RUNNER = """
+import json, os, runpy, sys, traceback
+sys.path.insert(0, sys.argv[1])
+import torch, torch._dynamo, data, envs  # torch._dynamo: what an Adam optimiser imports, seconds on its own
+script, jobs = sys.argv[2], json.loads(sys.argv[3])
+
+def child(i, argv, kill_after):
+    for fd, name in ((1, f"job{i}.out"), (2, f"job{i}.err")):
+        os.dup2(os.open(name, os.O_WRONLY | os.O_CREAT | os.O_TRUNC), fd)
+    if kill_after:
+        replace, seen = os.replace, []
+        def replace_then_die(source, target):
+            replace(source, target)
+            if os.path.basename(target) == kill_after[0]:
+                seen.append(target)
+                if len(seen) == kill_after[1]:
+                    os._exit(137)
+        os.replace = replace_then_die
+    sys.argv, code = [script, *argv], 0
+    try:
+        runpy.run_path(script, run_name="__main__")
+    except SystemExit as error:  # as the interpreter reports it: a message goes to stderr with status 1
+        code = error.code or 0 if isinstance(error.code, (int, type(None))) else print(error.code, file=sys.stderr) or 1
+    except BaseException:
+        traceback.print_exc()
+        code = 1
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+codes = []
+for i, (argv, kill_after) in enumerate(jobs):
+    pid = os.fork()
+    if pid == 0:
+        child(i, argv, kill_after)
+    codes.append(os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]))
+print(json.dumps(codes))
+"""
+
+
+def run_warm(script: str, jobs: list, cwd) -> list[tuple[int, str, str]]:
+    """(exit status, stdout, stderr) of each job of WARM_RUNNER, run one after the other."""
+    result = subprocess.run([sys.executable, "-c", WARM_RUNNER, ROOT, os.path.join(ROOT, script), json.dumps(jobs)],
+                            cwd=cwd, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    codes = json.loads(result.stdout.splitlines()[-1])
+    return [(code, open(os.path.join(cwd, f"job{i}.out")).read(), open(os.path.join(cwd, f"job{i}.err")).read())
+            for i, code in enumerate(codes)]
 
 
 def assert_reload_gives_identical_actions(module, learner, buffer, path):

@@ -8,7 +8,6 @@ import os
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 import torch
 
@@ -164,18 +163,6 @@ def test_short_run_learns_saves_and_reloads(tiny_hck1, tmp_path, comm):
         assert shuffled.returncode != 0 and "does not communicate" in shuffled.stderr
     card = json.load(open(tmp_path / "runs" / "short" / "dataset.json"))
     assert card["episodes"] == 4 and card["return_max"] == pytest.approx(data.card(data.load_npz(tiny_hck1))["return_max"])
-
-
-def test_resume_continues(tiny_hck1, tmp_path):
-    common = ["--task", "hc-k1", "--dataset", tiny_hck1, "--log-every", "20", "--eval-every", "40",
-              "--eval-episodes", "1", "--hidden", "32", "--run-name", "r"]
-    assert run(*common, "--iterations", "40", cwd=tmp_path).returncode == 0
-    with open(tmp_path / "runs" / "r" / "metrics.csv", "a") as f:  # a row written after the checkpoint
-        f.write("60" + ",0" * 11 + "\n")
-    resumed = run(*common, "--iterations", "80", "--resume", cwd=tmp_path)
-    assert resumed.returncode == 0 and "resumed" in resumed.stdout
-    rows = read_metrics(tmp_path / "runs" / "r")
-    assert [int(r["iteration"]) for r in rows] == [20, 40, 60, 80] and float(rows[2]["critic_loss"]) != 0
 
 
 def test_checkpoint_reload_gives_identical_actions(tiny_hck1, tmp_path):

@@ -10,19 +10,23 @@ import pytest
 import results
 
 
-def write_run(root, name, task, dataset, seed, returns, comm, iterations=100_000, dataset_mean=1000.0, messages=None,
+def write_run(root, name, task, dataset, seed, returns, comm, iterations=120_000, dataset_mean=1000.0, messages=None,
               eval_every=None):
+    """A run record as the training scripts write it: a row between evaluations, then the evaluation row; by
+    default the returns are the run's evaluations from the first to the last."""
     folder = root / name
     folder.mkdir(parents=True)
-    args = {"task": task, "dataset": dataset, "comm": comm, "seed": seed, "iterations": iterations, "alpha": None}
+    eval_every = eval_every or iterations // len(returns)
+    args = {"task": task, "dataset": dataset, "comm": comm, "seed": seed, "iterations": iterations, "alpha": None,
+            "eval_every": eval_every}
     (folder / "args.md").write_text("| argument | value |\n|---|---|\n" + "".join(f"| {k} | {v} |\n" for k, v in args.items()))
     with open(folder / "metrics.csv", "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["iteration", "seconds", "critic_loss", "eval_return_mean", "eval_return_std", "normalized_score",
                          "iterations_per_second"])
         for i, value in enumerate(returns, 1):
-            writer.writerow([i * 500, 1.0, 0.5, "", "", "", 50.0])  # a row without an evaluation
-            writer.writerow([i * eval_every if eval_every else round(i * iterations / len(returns)), 2.0, 0.4, value, 10.0, value / dataset_mean, 50.0])
+            writer.writerow([i * eval_every - eval_every // 2, 1.0, 0.5, "", "", "", 50.0])  # a row without an evaluation
+            writer.writerow([i * eval_every, 2.0, 0.4, value, 10.0, value / dataset_mean, 50.0])
     (folder / "dataset.json").write_text(json.dumps({"episodes": 10, "transitions": 100, "return_mean": dataset_mean,
                                                      "return_std": 300.0, "return_min": 0.0, "return_max": 2000.0,
                                                      "cv": 0.3, "task": task, "dataset": dataset}))

@@ -1,0 +1,279 @@
+"""A run's record cannot be corrupted: a kill between any two writes, a second writer, a resume with other
+arguments, bad arguments and files that are not what they claim to be. Both training scripts share this code
+(test_shared.py keeps the copies equal), so most checks run on b3c_coda.py and a few on omiga_coda.py."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+import b3c_coda
+import data
+import omiga_coda
+import results
+import sweep
+from conftest import run_warm
+from test_results import write_run
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def losses_and_evaluations(path):
+    """metrics.csv without its wall-clock columns."""
+    with open(path) as f:
+        return [{k: v for k, v in row.items() if k not in ("seconds", "iterations_per_second")} for row in csv.DictReader(f)]
+
+
+def tiny(dataset, *extra):
+    """A short predator-prey run: 40 iterations, a row every 10, evaluations at 20 and 40."""
+    return ["--task", "pp-0.5", "--dataset", dataset, "--iterations", "40", "--log-every", "10", "--eval-every", "20",
+            "--eval-episodes", "1", "--hidden", "32", "--threads", "1", *extra]
+
+
+# (file, its n-th write): each write of the evaluation at iteration 20 (rows at 10 and 20, then model, then
+# checkpoint) and of the final one at 40, the run then one write short of finished
+KILL_POINTS = [("metrics.csv", 2), ("model.pt", 1), ("checkpoint.pt", 1), ("metrics.csv", 4), ("model.pt", 2),
+               ("checkpoint.pt", 2)]
+
+
+@pytest.mark.parametrize("script, kill_points", [("b3c_coda.py", KILL_POINTS),
+                                                 ("omiga_coda.py", [KILL_POINTS[0], KILL_POINTS[4]])])
+def test_a_kill_after_any_write_then_resume_gives_the_uninterrupted_record(tiny_pp, tmp_path, script, kill_points):
+    names = [f"killed_{file}_{count}" for file, count in kill_points]
+    killed = run_warm(script, [[tiny(tiny_pp, "--run-name", "straight"), None]] +
+                      [[tiny(tiny_pp, "--run-name", name), point] for name, point in zip(names, kill_points)], tmp_path)
+    assert [code for code, _, _ in killed] == [0] + [137] * len(kill_points)
+    # as sweep.py does: --resume where a checkpoint exists, else start again
+    resumed = run_warm(script, [[tiny(tiny_pp, "--run-name", name) + (
+        ["--resume"] if (tmp_path / "runs" / name / "checkpoint.pt").exists() else []), None] for name in names], tmp_path)
+    assert [code for code, _, _ in resumed] == [0] * len(kill_points), resumed
+    straight = losses_and_evaluations(tmp_path / "runs" / "straight" / "metrics.csv")
+    assert [row["iteration"] for row in straight] == ["10", "20", "30", "40"]
+    for name in names:
+        run_dir = tmp_path / "runs" / name
+        assert losses_and_evaluations(run_dir / "metrics.csv") == straight, name
+        assert torch.load(run_dir / "checkpoint.pt", weights_only=True)["iteration"] == 40
+        assert len(results.read_metrics(str(run_dir / "metrics.csv"), 40, 20)) == 2
+    for (file, count), (_, out, _) in zip(kill_points, resumed):
+        assert ("is finished: its checkpoint is at iteration 40" in out) == ((file, count) == ("checkpoint.pt", 2))
+
+
+def train(*args, cwd, script="b3c_coda.py", **kw):
+    return subprocess.Popen([sys.executable, os.path.join(ROOT, script), *args, "--threads", "1"], cwd=cwd,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def holder_pid(lock_path, timeout=120):
+    """The PID a run writes into its lock file once it holds the lock."""
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if os.path.exists(lock_path) and open(lock_path).read().strip():
+            return int(open(lock_path).read())
+        time.sleep(0.2)
+    raise AssertionError(f"no process took {lock_path}")
+
+
+def test_a_second_process_on_a_running_run_exits_at_once_naming_the_holder(tiny_pp, tmp_path):
+    common = ["--task", "pp-0.5", "--dataset", tiny_pp, "--hidden", "32", "--eval-episodes", "1", "--run-name", "r"]
+    first = train(*common, "--iterations", "1000000", cwd=tmp_path)
+    try:
+        pid = holder_pid(tmp_path / "runs" / "r" / "run.lock")
+        assert pid == first.pid
+        for extra in ([], ["--resume"]):
+            second = train(*common, "--iterations", "1000000", *extra, cwd=tmp_path)
+            out, err = second.communicate(timeout=120)
+            assert second.returncode != 0 and "Traceback" not in err
+            assert f"runs/r is in use by process {first.pid}" in err and "dataset" not in out
+    finally:
+        first.kill()
+        first.wait()
+
+
+def process_alive(pid):
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"  # a zombie has ended
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_sigkilled_sweep_leaves_no_training_process(tiny_pp, tmp_path):
+    command = [sys.executable, os.path.join(ROOT, "sweep.py"), "--tasks", "pp-0.5", "--datasets", tiny_pp, "--variants",
+               "no-comm", "--seeds", "0", "--iterations", "1000000", "--eval-every", "500000", "--workdir", str(tmp_path),
+               "--results-dir", str(tmp_path / "results")]
+    parent = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        pid = holder_pid(tmp_path / "runs" / "b3c__pp-0.5__pp-tiny.npz__0" / "run.lock")
+        assert process_alive(pid)
+    finally:
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+    deadline = time.time() + 10
+    while process_alive(pid) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not process_alive(pid)
+
+
+def test_a_changed_argument_on_resume_is_refused_and_iterations_may_grow(tiny_pp, tmp_path):
+    short = tiny(tiny_pp, "--run-name", "r")
+    short[short.index("--iterations") + 1] = "20"
+    grown = tiny(tiny_pp, "--run-name", "r", "--resume")
+    first, refused, again, grew = run_warm("b3c_coda.py", [
+        [short, None], [grown + ["--seed", "1", "--learning-rate", "1e-3"], None], [tiny(tiny_pp, "--run-name", "r"), None],
+        [grown, None]], tmp_path)
+    assert first[0] == 0 and grew[0] == 0
+    assert refused[0] != 0 and "Traceback" not in refused[2]
+    assert "not the same run: --seed 1 (the run has 0); --learning-rate 0.001 (the run has 0.0005)" in refused[2]
+    assert again[0] != 0 and "already holds a run" in again[2] and "--resume" in again[2]  # the earlier run is kept
+    assert [row["iteration"] for row in losses_and_evaluations(tmp_path / "runs" / "r" / "metrics.csv")] == \
+        ["10", "20", "30", "40"]
+
+
+def test_model_and_checkpoint_hold_only_plain_data(tiny_pp, tmp_path):
+    """What weights_only=True loads: tensors, numbers, strings, lists and dicts; no class of ours."""
+    assert run_warm("b3c_coda.py", [[tiny(tiny_pp, "--run-name", "p"), None]], tmp_path)[0][0] == 0
+    for name in ("model.pt", "checkpoint.pt"):
+        saved = torch.load(tmp_path / "runs" / "p" / name, weights_only=True)
+        assert saved["script"] == "b3c_coda.py" and saved["args"]["seed"] == 0
+    dataset = torch.load(tmp_path / "runs" / "p" / "checkpoint.pt", weights_only=True)["dataset"]
+    assert dataset["fingerprint"] == data.fingerprint(data.load_npz(tiny_pp))
+    assert np.isclose(dataset["return_mean"], data.card(data.load_npz(tiny_pp))["return_mean"])
+
+
+@pytest.mark.parametrize("module, kw, message", [
+    (b3c_coda, {"batch_size": 0}, "--batch-size 0: must be positive"),
+    (b3c_coda, {"learning_rate": 0.0}, "--learning-rate 0.0: must be positive"),
+    (b3c_coda, {"iterations": 0}, "--iterations 0: must be positive"),
+    (b3c_coda, {"eval_every": 0}, "--eval-every 0: must be positive"),
+    (b3c_coda, {"log_every": -1}, "--log-every -1: must be positive"),
+    (b3c_coda, {"eval_episodes": -2}, "--eval-episodes -2: must be positive (or 0"),
+    (b3c_coda, {"message_dim": 0}, "--message-dim 0: must be at least 1 with communication"),
+    (b3c_coda, {"heads": 3}, "--heads 3: must be at least 1 and divide --message-dim 8"),
+    (b3c_coda, {"alpha": -1.0}, "--alpha -1.0: must be non-negative"),
+    (b3c_coda, {"clip_m": -0.5}, "--clip-m -0.5: must be non-negative"),
+    (b3c_coda, {"task": "hop", "dataset": "e-m2"}, "--dataset e-m2 needs the 'm2' behaviour policy of 'hop'"),
+    (b3c_coda, {"task": "walker"}, "unknown task 'walker'"),
+    (b3c_coda, {"dataset": "expert"}, "unknown dataset 'expert'"),
+    (b3c_coda, {"dataset": "missing.npz"}, "--dataset missing.npz: no such file"),
+    (omiga_coda, {"alpha": 0.0}, "--alpha 0.0: must be positive"),
+    (omiga_coda, {"action_eps": 1e-9}, "--action-eps 1e-09: must lie in (0, 1)"),
+    (omiga_coda, {"heads": 3}, "--heads 3: must be at least 1 and divide --message-dim 8"),
+])
+def test_each_bad_argument_is_named_with_what_is_allowed(module, kw, message):
+    problems = module.argument_problems(module.Args(**{"task": "hc-k1", "dataset": "e"} | kw))
+    assert len(problems) == 1 and problems[0].startswith(message), problems
+    assert module.argument_problems(module.Args(task="hc-k1", dataset="e")) == []
+    assert module.argument_problems(module.Args(task="hc-k1", dataset="e", comm=False, message_dim=0)) == []
+
+
+def test_bad_arguments_stop_the_script_before_any_work(tmp_path):
+    result = subprocess.run([sys.executable, os.path.join(ROOT, "b3c_coda.py"), "--task", "hop", "--dataset", "e-m2",
+                             "--message-dim", "0"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    code, out, err = result.returncode, result.stdout, result.stderr
+    assert code != 0 and "Traceback" not in err and not (tmp_path / "runs").exists()
+    assert err.splitlines() == ["error: --message-dim 0: must be at least 1 with communication (or use --no-comm)",
+                                next(line for line in err.splitlines() if line.startswith("error: --dataset e-m2 needs"))]
+    assert "building" not in err and out == ""
+
+
+class CreatesAFile:
+    """A pickle that, when loaded with weights_only=False, creates a file: what a crafted model.pt can do."""
+
+    def __init__(self, path):
+        self.path = path
+
+    def __reduce__(self):
+        return open, (self.path, "w")
+
+
+def test_files_are_data_not_code_and_bad_files_are_named(tiny_pp, tmp_path):
+    crafted, victim = tmp_path / "crafted.pt", tmp_path / "created_on_load"
+    torch.save({"script": "b3c_coda.py", "actor": CreatesAFile(str(victim))}, crafted)
+    damaged, missing = tmp_path / "damaged.pt", tmp_path / "nothing.pt"
+    torch.save({"script": "omiga_coda.py", "actor": {"weight": torch.zeros(100, 100)}}, damaged)
+    damaged.write_bytes(damaged.read_bytes()[:1000])
+    (tmp_path / "runs" / "broken").mkdir(parents=True)
+    (tmp_path / "runs" / "broken" / "checkpoint.pt").write_bytes(b"not a zip")
+    model = tmp_path / "runs" / "m" / "model.pt"
+    evaluate = lambda path: [["--eval-only", str(path), "--eval-episodes", "1"], None]  # noqa: E731
+    trained, own, cut, resumed = run_warm("omiga_coda.py", [
+        [tiny(tiny_pp, "--run-name", "m"), None], evaluate(model), evaluate(damaged),
+        [tiny(tiny_pp, "--run-name", "broken", "--resume"), None]], tmp_path)
+    pickle, other, missed = run_warm("b3c_coda.py", [evaluate(crafted), evaluate(model), evaluate(missing)], tmp_path)
+    assert pickle[0] != 0 and not victim.exists()  # refused without running what it holds
+    assert pickle[2].startswith(f"{crafted}: not a readable model.pt") and len(pickle[2].strip().splitlines()) == 1
+    assert trained[0] == 0 and own[0] == 0 and "return" in own[1]
+    assert other[0] != 0 and other[2].strip() == f"{model} was trained by omiga_coda.py: use it with omiga_coda.py"
+    assert missed[0] != 0 and missed[2].strip() == f"{missing}: no such file"
+    assert cut[0] != 0 and cut[2].startswith(f"{damaged}: not a readable model.pt") and len(cut[2].splitlines()) == 1
+    assert resumed[0] != 0 and resumed[2].startswith("runs/broken/checkpoint.pt: not a readable checkpoint.pt")
+    assert len(resumed[2].splitlines()) == 1
+
+
+@pytest.mark.parametrize("rows, message", [(0, "holds no rows"), (50, "has no episode end (no row is terminated or "
+                                                                      "truncated), so no episode return to normalise "
+                                                                      "scores by")])
+def test_a_data_file_with_no_rows_or_no_episode_end_is_refused_in_one_line(tmp_path, rows, message):
+    part = data.random_dataset("hc-k1", episodes=1, episode_length=60).rows(slice(0, rows))  # no episode ends yet
+    path = str(tmp_path / "part.npz")
+    data.save(part, path)
+    with pytest.raises(ValueError) as error:
+        data.load("hc-k1", path)
+    assert str(error.value) == f"{path} {message}"
+
+
+def test_a_damaged_file_of_the_users_own_is_not_called_a_cache(tmp_path):
+    path = tmp_path / "mine.npz"
+    path.write_bytes(b"PK\x03\x04 not really")
+    with pytest.raises(ValueError, match="mine.npz is damaged") as error:
+        data.load("hc-k1", str(path))
+    assert "rebuild" not in str(error.value) and "cache" not in str(error.value)
+
+
+@pytest.fixture
+def record(tmp_path):
+    root = tmp_path / "results"
+    write_run(root, "b3c__hc-k1__e__0", "hc-k1", "e", 0, [1, 2, 3, 4], False, iterations=40_000, eval_every=10_000)
+    return root, root / "b3c__hc-k1__e__0" / "metrics.csv"
+
+
+def test_the_checked_record_is_read(record):
+    root, path = record
+    assert [e[0] for e in results.read_metrics(str(path), 40_000, 10_000)] == [10_000, 20_000, 30_000, 40_000]
+    assert results.read_runs(str(root))[0].complete
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda lines: lines + [lines[-1]], "row 9 is at iteration 40000, not after the previous row's 40000"),
+    (lambda lines: lines[:-1] + [lines[-1][:7]], "cut mid-line"),
+    (lambda lines: lines[:4] + lines[6:], "row 4 evaluates at iteration 30000, where the protocol (--iterations "
+                                          "40000, --eval-every 10000) evaluates at 20000"),
+    (lambda lines: lines[:2] + [lines[2].replace(",1,", ",,")] + lines[3:], "has only some of the evaluation columns"),
+])
+def test_a_damaged_record_is_refused_naming_the_file_and_row(record, damage, message):
+    root, path = record
+    lines = path.read_text().splitlines()
+    damaged = damage(lines)
+    path.write_text("\n".join(damaged) + ("" if message == "cut mid-line" else "\n"))
+    with pytest.raises(ValueError, match=str(path)) as error:
+        results.read_runs(str(root))
+    assert message in str(error.value)
+    args = sweep.Args(algorithms=("b3c",), tasks=("hc-k1",), datasets=("e",), seeds=(0,), variants=("no-comm",),
+                      iterations=40_000, eval_every=10_000, results_dir=str(root), workdir=str(root.parent), dry_run=True)
+    with pytest.raises(SystemExit, match=message.split("(")[0]):
+        sweep.main(args)
+
+
+def test_results_help_prints_help_and_writes_nothing(tmp_path):
+    before = os.stat(os.path.join(ROOT, "RESULTS.md")).st_mtime_ns
+    result = subprocess.run([sys.executable, os.path.join(ROOT, "results.py"), "--help"], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0 and "usage" in result.stdout.lower() and "--reps" in result.stdout
+    assert os.stat(os.path.join(ROOT, "RESULTS.md")).st_mtime_ns == before
