@@ -16,6 +16,8 @@ import io
 import json
 import math
 import os
+import platform
+import subprocess
 import time
 from dataclasses import asdict, dataclass
 from typing import Literal
@@ -30,6 +32,8 @@ import data
 import envs
 
 SCRIPT, RUN_PREFIX = "b3c_coda.py", "b3c"  # this file, and the start of its run names
+
+MessageAblation = Literal["own", "others-shuffled", "others-mean", "self-only", "output-shuffled", "output-mean"]
 
 
 @dataclass
@@ -56,9 +60,13 @@ class Args:
     """continue training from runs/<run>/checkpoint.pt"""
     eval_only: str = ""
     """path of a model.pt to load and evaluate, without training"""
-    messages: Literal["own", "shuffled", "mean"] = "own"
-    """with --eval-only: what every agent receives from the communication module: its own messages (as trained),
-    those of another evaluation environment (shuffled), or their mean over the environments (what they carry)"""
+    messages: MessageAblation = "own"
+    """with --eval-only: what the agents hear. own: as trained; others-shuffled / others-mean / self-only: every
+    agent keeps its own message and hears, from the other agents, what they send in another evaluation
+    environment, their mean over the environments, or nothing; output-shuffled / output-mean: the whole output
+    of the communication module (own message included) of another environment, or its mean"""
+    eval_output: str = ""
+    """with --eval-only: also write the evaluation (return mean and std, episodes, messages) to this JSON file"""
     benchmark: bool = False
     """time the update alone (sampling + one training iteration) at the task's sizes on random data, and exit"""
 
@@ -228,19 +236,60 @@ def soft_update(target: list[torch.Tensor], source: list[torch.Tensor], tau: flo
         torch._foreach_lerp_(target, source, tau)
 
 
+def attend(comm, c: torch.Tensor, heard: torch.Tensor, self_only: bool = False) -> torch.Tensor:
+    """Eq. 5 written out for evaluation: agent i's query c^i attends over the messages it hears, heard[:, i]
+    (E, N receivers, N senders, d_k; its own on the diagonal), then the residual connection and layer norm.
+    With heard[:, i, j] = c^j this is Communication.forward; self_only masks every sender but i itself."""
+    E, N, d_k = c.shape
+    heads, width = comm.heads, d_k // comm.heads
+    W_q, W_k, W_v = comm.query_key_value.weight.split(d_k)
+    q = (c @ W_q.T).view(E, N, heads, width)
+    k, v = ((heard @ W.T).view(E, N, N, heads, width) for W in (W_k, W_v))
+    scores = torch.einsum("eihd,eijhd->eihj", q, k) / math.sqrt(width)  # (E, N, heads, N senders)
+    if self_only:
+        scores = scores.masked_fill(~torch.eye(N, dtype=torch.bool, device=c.device)[None, :, None], float("-inf"))
+    received = torch.einsum("eihj,eijhd->eihd", scores.softmax(-1), v).reshape(E, N, d_k)
+    return comm.norm(c + received)
+
+
+def derangement(n: int, generator: torch.Generator, device) -> torch.Tensor:
+    """A random permutation of range(n) that moves every element (n >= 2)."""
+    identity = torch.arange(n, device=device)
+    while True:
+        order = torch.randperm(n, generator=generator, device=device)
+        if not (order == identity).any():
+            return order
+
+
 def replace_received_messages(actor, messages: str, generator: torch.Generator):
-    """For evaluation: a forward hook on the actor's communication module that gives every agent, instead of
-    its received messages (E, N, d_k), those of another environment of the batch ("shuffled", a new
-    permutation every call) or their mean over the batch ("mean"). Returns the hook's handle; None for "own"."""
+    """For evaluation: a forward hook on the actor's communication module that changes what the agents
+    receive. The message ablation keeps every agent's own message c^i and replaces only what the others
+    send: "others-shuffled" (the other agents' messages of another evaluation environment, a new
+    derangement of the environments every step), "others-mean" (their mean over the environments),
+    "self-only" (attention restricted to the agent itself: no one to listen to). "output-shuffled" and
+    "output-mean" replace the module's whole output, own message included. Returns the hook's handle;
+    None for "own"."""
     if messages == "own":
         return None
     if actor.comm is None:
         raise ValueError(f"--messages {messages}: this actor does not communicate (it was trained with --no-comm)")
 
-    def replace(module, inputs, received):
-        if messages == "mean":
-            return received.mean(0, keepdim=True).expand_as(received)
-        return received[torch.randperm(received.shape[0], generator=generator, device=received.device)]
+    def replace(module, inputs, output):
+        E = output.shape[0]
+        if messages in ("others-shuffled", "output-shuffled") and E < 2:
+            raise ValueError(f"--messages {messages} needs at least 2 evaluation episodes, one to borrow from")
+        if messages == "output-mean":
+            return output.mean(0, keepdim=True).expand_as(output)
+        if messages == "output-shuffled":
+            return output[torch.randperm(E, generator=generator, device=output.device)]
+        c = module.message(inputs[0])  # (E, N, d_k) every agent's own message
+        own = c[:, None].expand(-1, c.shape[1], -1, -1)  # heard[:, i, j] = c^j
+        if messages == "self-only":
+            return attend(module, c, own, self_only=True)
+        others = c[derangement(E, generator, c.device)] if messages == "others-shuffled" else \
+            c.mean(0, keepdim=True).expand_as(c)
+        diagonal = torch.eye(c.shape[1], dtype=torch.bool, device=c.device)[None, :, :, None]
+        return attend(module, c, torch.where(diagonal, own, others[:, None].expand_as(own)))
 
     return actor.comm.register_forward_hook(replace)
 
@@ -248,10 +297,8 @@ def replace_received_messages(actor, messages: str, generator: torch.Generator):
 def evaluate(actor, task, episodes, seed, device, obs_transform=None, bf16=False, messages="own"):
     """Mean and std of the deterministic return over `episodes` episodes run in parallel; one forward
     pass per step for all environments and agents, messages exchanged every step. The environments are
-    seeded apart from every dataset rollout (envs.evaluation_seed). `messages` replaces what every agent's
-    policy layer receives from the communication module: "own" (as trained), "shuffled" (what it would
-    receive in another evaluation environment, a new permutation every step) or "mean" (the mean over the
-    environments)."""
+    seeded apart from every dataset rollout (envs.evaluation_seed). `messages`: what the agents hear
+    (replace_received_messages; "own" as trained)."""
     hook = replace_received_messages(actor, messages, torch.Generator(device).manual_seed(seed))
     env = envs.make(task, episodes, seed=envs.evaluation_seed(seed))
     obs, state = env.reset()
@@ -391,7 +438,9 @@ def train(args: Args):
     del dataset
     print(f"dataset {args.task} {args.dataset}: {len(buffer.transitions):,} transitions, "
           f"return mean {buffer.return_mean:.1f}, max {buffer.return_max:.1f}")
-    learner, _ = make_learner(args, N, obs_dim, act_dim, state_dim, device, buffer)
+    learner, in_effect = make_learner(args, N, obs_dim, act_dim, state_dim, device, buffer)
+    in_effect |= {"eval_episodes": episodes, "obs_transform": obs_transform,
+                  "time_limits_terminal": args.time_limits_terminal}
 
     header = ["iteration", "seconds", *learner.metrics, "eval_return_mean", "eval_return_std", "normalized_score",
               "iterations_per_second"]
@@ -406,6 +455,7 @@ def train(args: Args):
     write_text_atomic(os.path.join(run_dir, "args.md"), "| argument | value |\n|---|---|\n" +
                       "".join(f"| {k} | {v} |\n" for k, v in asdict(args).items()))
     write_text_atomic(os.path.join(run_dir, "dataset.json"), json.dumps(dataset_card, indent=1))
+    record = start_run_record(os.path.join(run_dir, "run.json"), args, in_effect, dataset_card, start_iteration)
 
     start_time, window_start, window, totals = time.time() - seconds_before, time.time(), 0, {}
     checkpoint_iteration = start_iteration
@@ -441,6 +491,7 @@ def train(args: Args):
                          "seconds": time.time() - start_time}, checkpoint_path)
             checkpoint_iteration = iteration
         totals, window, window_start = {}, 0, time.time()
+    finish_run_record(os.path.join(run_dir, "run.json"), record, rows, time.time() - start_time)
 
 
 def evaluate_saved_model(args: Args):
@@ -452,9 +503,16 @@ def evaluate_saved_model(args: Args):
     if args.messages != "own" and actor.comm is None:
         raise SystemExit(f"--messages {args.messages}: {args.eval_only} does not communicate (it was trained with "
                          f"--no-comm); use --messages own")
-    mean, std = evaluate(actor, task, episodes, args.seed, device, saved["obs_transform"], args.bf16, args.messages)
+    try:
+        mean, std = evaluate(actor, task, episodes, args.seed, device, saved["obs_transform"], args.bf16, args.messages)
+    except ValueError as error:
+        raise SystemExit(f"error: {error}") from None
     print(f"{args.eval_only} ({task}, messages {args.messages}): return {mean:.1f} +- {std:.1f} over {episodes} "
           f"episodes, normalised score {mean / saved['dataset_return_mean']:.3f}")
+    if args.eval_output:
+        write_text_atomic(args.eval_output, json.dumps({
+            "model": args.eval_only, "task": task, "messages": args.messages, "episodes": episodes, "seed": args.seed,
+            "return_mean": mean, "return_std": std, "normalized_score": mean / saved["dataset_return_mean"]}, indent=1))
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -549,6 +607,55 @@ def open_checkpoint(path: str, args) -> dict | None:
     if differences:
         raise SystemExit(f"--resume {path}: not the same run: " + "; ".join(differences))
     return checkpoint
+
+
+def machine_and_code() -> dict:
+    """What produced a run's numbers: package versions, the code's commit, the CPU and its vector extensions
+    (a dataset rolled out on a CPU with other vector instructions differs)."""
+    import gymnasium
+    import mujoco
+
+    root = os.path.dirname(os.path.abspath(__file__))
+    git = lambda *command: subprocess.run(["git", "-C", root, *command], capture_output=True, text=True,  # noqa: E731
+                                          timeout=30).stdout.strip()
+    try:
+        commit, changed = git("rev-parse", "HEAD") or None, git("status", "--porcelain", "--untracked-files=no")
+    except (OSError, subprocess.SubprocessError):  # no git, or not a clone
+        commit, changed = None, ""
+    cpu, flags = platform.machine(), []
+    if os.path.exists("/proc/cpuinfo"):
+        with open("/proc/cpuinfo") as f:
+            lines = f.read().splitlines()
+        cpu = next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), cpu)
+        flags = next((line.split(":", 1)[1].split() for line in lines if line.startswith(("flags", "Features"))), [])
+    vector = sorted(f for f in set(flags) if f.startswith(("sse", "ssse", "avx", "fma", "f16c", "amx", "asimd", "sve")))
+    return {"python": platform.python_version(), "torch": torch.__version__, "numpy": np.__version__,
+            "mujoco": mujoco.__version__, "gymnasium": gymnasium.__version__, "commit": commit,
+            "uncommitted_changes": bool(changed), "cpu": cpu, "vector_extensions": vector,
+            "threads": torch.get_num_threads()}
+
+
+def start_run_record(path: str, args, in_effect: dict, dataset_card: dict, start_iteration: int) -> dict:
+    """run.json: every argument, what was in effect, the dataset, and for every start (the first and each
+    resume) the machine and the code; "finished" once the last evaluation is written."""
+    record = {"script": SCRIPT, "args": asdict(args), "in_effect": in_effect, "dataset": dataset_card, "starts": [],
+              "finished": False}
+    if start_iteration and os.path.exists(path):
+        with open(path) as f:
+            record["starts"] = json.load(f)["starts"]
+    record["starts"].append({"iteration": start_iteration, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                             **machine_and_code()})
+    write_text_atomic(path, json.dumps(record, indent=1))
+    return record
+
+
+def finish_run_record(path: str, record: dict, rows: list[list], seconds: float):
+    header, evaluations = rows[0], [row for row in rows[1:] if row[rows[0].index("eval_return_mean")] != ""]
+    final = dict(zip(header, evaluations[-1]))
+    record |= {"finished": True, "iterations": int(final["iteration"]), "seconds": round(seconds, 1),
+               "final_evaluation": {k: float(final[k]) for k in ("eval_return_mean", "eval_return_std",
+                                                                   "normalized_score")}}
+    write_text_atomic(path, json.dumps(record, indent=1))
 
 
 def write_text_atomic(path: str, text: str):

@@ -8,14 +8,13 @@
 Each run is a subprocess of b3c_coda.py or omiga_coda.py with one torch thread, under the run name the script
 would choose (plus `__alpha<value>` off Table 2's alpha, `__obs_<convention>` off the raw observations). A
 finished run is skipped, an unfinished one resumes from its checkpoint, and a failed one is reported with the
-tail of its log while the rest go on. When a run finishes, its metrics.csv, args.md and dataset.json are copied
-to results/<run>/; for a +CODA run its final actor is also evaluated with shuffled and with mean messages
-(messages.json). `python results.py` then writes RESULTS.md from results/.
+tail of its log while the rest go on. When a run finishes, its run.json, metrics.csv, args.md and dataset.json are
+copied to results/<run>/; a +CODA run also commits its final actor (actor.pt, float16) and its returns under the
+message ablations (messages.json). `python results.py` then writes RESULTS.md from results/.
 """
 
 import json
 import os
-import re
 import shutil
 import subprocess
 import sys
@@ -43,6 +42,8 @@ class Spec:
     seed: int
     alpha: float | None = None  # None: Table 2 (B3C) or 10 (OMIGA)
     obs_convention: str = "raw"
+    iterations: int | None = None  # None: the sweep's --iterations and --eval-every
+    eval_every: int | None = None
 
     @property
     def name(self) -> str:
@@ -51,9 +52,16 @@ class Spec:
             name += f"__alpha{self.alpha}"
         if self.obs_convention != "raw":
             name += f"__obs_{self.obs_convention}"
+        if self.iterations is not None:
+            name += f"__iterations{self.iterations}"
         return name
 
+    def schedule(self, iterations: int, eval_every: int) -> tuple[int, int]:
+        """The run's iterations and evaluation interval: its own, else the sweep's."""
+        return self.iterations or iterations, self.eval_every or eval_every
+
     def command(self, iterations: int, eval_every: int, eval_episodes: int = 0) -> list[str]:
+        iterations, eval_every = self.schedule(iterations, eval_every)
         args = [sys.executable, os.path.join(ROOT, SCRIPTS[self.algorithm]), "--task", self.task, "--dataset", self.dataset,
                 "--comm" if self.comm else "--no-comm", "--seed", str(self.seed), "--iterations", str(iterations),
                 "--eval-every", str(eval_every), "--threads", "1", "--run-name", self.name]
@@ -81,6 +89,12 @@ def table_2_alphas(task: str, dataset: str, alphas) -> list:
     return [None if chosen and float(a) == float(chosen[0]) else float(a) for a in alphas]
 
 
+# partially observable MuJoCo cases run by tier1 and tier2 (and hc-k1 m2 at Table 2's alpha by tier3)
+PARTIAL_CASES_RUN = {("hc-k1", "e-m1"), ("hc-k1", "e-m2"), ("sw-k0", "e-m2"), ("hc-k0", "m1-m2"), ("hc-k1", "e"),
+                     ("hc-k1", "m2")}
+SUITES = ("tier1", "tier2", "tier3", "obs", "headline-1e6", "omiga-full", "b3c-partial")
+
+
 def suite(name: str) -> list[Spec]:
     seeds = (0, 1, 2)
     if name == "tier1":  # the headline claims, where the paper finds the largest communication gains
@@ -93,7 +107,15 @@ def suite(name: str) -> list[Spec]:
                 for spec in grid(["b3c"], [case], (0,), table_2_alphas(*case, (1, 2, 4, 8)))]
     if name == "obs":  # the observation convention on fully observable data, where OMIGA's claim lives
         return grid(["omiga"], [("hop", "mr")], (0,), obs_convention="omiga")
-    raise ValueError(f"unknown suite {name!r}: tier1, tier2, tier3 or obs")
+    if name == "headline-1e6":  # the paper's protocol on the headline case: 1e6 iterations, evaluated every 5e4
+        return [Spec("b3c", comm, "hc-k1", "e-m2", 0, iterations=1_000_000, eval_every=50_000) for comm in (True, False)]
+    if name == "omiga-full":  # OMIGA on the fully observable cases, where the paper's OMIGA claims live
+        return grid(["omiga"], [(t, d) for t in ("hop", "ant", "hc") for d in ("e", "m", "mr", "me")
+                                if (t, d) != ("hop", "mr")], (0,))
+    if name == "b3c-partial":  # B3C on the partially observable MuJoCo cases that tier 1 and 2 do not hold
+        return grid(["b3c"], [(t, d) for t in ("hc-k0", "hc-k1", "sw-k0") for d in ("e", "m1", "m2", "e-m1", "e-m2", "m1-m2")
+                              if (t, d) not in PARTIAL_CASES_RUN], (0,))
+    raise ValueError(f"unknown suite {name!r}: {', '.join(SUITES)}")
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -125,16 +147,38 @@ def child(command: list[str]) -> list[str]:
     return [sys.executable, "-c", LAUNCHER, str(os.getpid()), *command[1:]] if sys.platform == "linux" else command
 
 
-def message_scores(spec: Spec, run_dir: str, workdir: str, eval_episodes: int) -> dict:
-    """The final actor's return with its own, shuffled and mean messages (the own from its last evaluation)."""
-    scores = {"own": list(evaluations(run_dir)[-1][1:3])}
-    for messages in ("shuffled", "mean"):
-        out = subprocess.run(child([sys.executable, os.path.join(ROOT, SCRIPTS[spec.algorithm]), "--eval-only",
-                                    os.path.join(run_dir, "model.pt"), "--messages", messages, "--seed", str(spec.seed),
-                                    "--threads", "1", "--eval-episodes", str(eval_episodes)]),
-                             cwd=workdir, capture_output=True, text=True, check=True).stdout
-        mean, std = re.search(r"return (-?[\d.]+) \+- ([\d.]+)", out).groups()
-        scores[messages] = [float(mean), float(std)]
+# the message ablations of every +CODA run's final actor (replace_received_messages in the training scripts)
+ABLATIONS = ("own", "others-shuffled", "others-mean", "self-only", "output-shuffled")
+
+
+def commit_actor(run_dir: str, target: str) -> str:
+    """results/<run>/actor.pt: the final model.pt with its weights stored in float16 (about half the size),
+    so that any evaluation, ablation or picture can be redone without training again."""
+    import torch
+
+    saved = torch.load(os.path.join(run_dir, "model.pt"), map_location="cpu", weights_only=True)
+    saved["actor"] = {k: v.half() if v.is_floating_point() else v for k, v in saved["actor"].items()}
+    tmp, path = os.path.join(target, f"actor.pt.tmp.{os.getpid()}"), os.path.join(target, "actor.pt")
+    torch.save(saved, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def message_scores(spec: Spec, actor: str, workdir: str, eval_episodes: int) -> dict:
+    """The committed actor's return under every message ablation (--eval-only --messages, written as JSON)."""
+    scores = {"actor": os.path.basename(actor)}
+    for messages in ABLATIONS:
+        output = os.path.join(workdir, "logs", f"{spec.name}.{messages}.json")
+        result = subprocess.run(child([sys.executable, os.path.join(ROOT, SCRIPTS[spec.algorithm]), "--eval-only", actor,
+                                       "--messages", messages, "--seed", str(spec.seed), "--threads", "1",
+                                       "--eval-episodes", str(eval_episodes), "--eval-output", output]),
+                                cwd=workdir, capture_output=True, text=True)
+        if result.returncode != 0:
+            raise RuntimeError(f"--eval-only {actor} --messages {messages} failed: {result.stderr.strip()[-500:]}")
+        with open(output) as f:
+            evaluation = json.load(f)
+        scores[messages] = [evaluation["return_mean"], evaluation["return_std"]]
+        scores["episodes"] = evaluation["episodes"]
     return scores
 
 
@@ -145,18 +189,21 @@ def copy_atomic(source: str, target: str):
 
 
 def collect(spec: Spec, workdir: str, results_dir: str, eval_episodes: int = 0):
-    """Copy a finished run's record to results/<run>/ (and its message evaluation for +CODA)."""
+    """Copy a finished run's record to results/<run>/: run.json, args.md, dataset.json and metrics.csv, and for
+    a +CODA run its final actor (actor.pt) and message ablations (messages.json)."""
     run_dir, target = os.path.join(workdir, "runs", spec.name), os.path.join(results_dir, spec.name)
     os.makedirs(target, exist_ok=True)
-    for name in ("args.md", "dataset.json", "metrics.csv"):  # metrics.csv last: it marks the record complete
+    for name in ("run.json", "args.md", "dataset.json", "metrics.csv"):  # metrics.csv last: it marks the record
         copy_atomic(os.path.join(run_dir, name), os.path.join(target, name))
     if spec.comm and not os.path.exists(os.path.join(target, "messages.json")):
+        actor = commit_actor(run_dir, target)
         with open(os.path.join(target, f"messages.json.tmp.{os.getpid()}"), "w") as f:
-            json.dump(message_scores(spec, run_dir, workdir, eval_episodes), f, indent=1)
+            json.dump(message_scores(spec, actor, workdir, eval_episodes), f, indent=1)
         os.replace(os.path.join(target, f"messages.json.tmp.{os.getpid()}"), os.path.join(target, "messages.json"))
 
 
 def status(spec: Spec, workdir: str, results_dir: str, iterations: int) -> str:
+    iterations = spec.iterations or iterations
     if finished(os.path.join(results_dir, spec.name), iterations) and \
             (not spec.comm or os.path.exists(os.path.join(results_dir, spec.name, "messages.json"))):
         return "done"
@@ -172,7 +219,7 @@ def run_one(spec: Spec, workdir: str, results_dir: str, iterations: int, eval_ev
     run_dir = os.path.join(workdir, "runs", spec.name)
     log_path = os.path.join(workdir, "logs", f"{spec.name}.log")
     os.makedirs(os.path.dirname(log_path), exist_ok=True)
-    start = time.time()
+    start, iterations = time.time(), spec.iterations or iterations
     try:
         command = spec.command(iterations, eval_every, eval_episodes)
         if os.path.exists(os.path.join(run_dir, "checkpoint.pt")):
@@ -199,7 +246,8 @@ def run_one(spec: Spec, workdir: str, results_dir: str, iterations: int, eval_ev
 @dataclass
 class Args:
     suite: str | None = None
-    """a named grid: tier1, tier2, tier3 (RESULTS.md) or obs; or give the grid with the options below"""
+    """a named grid (tier1, tier2, tier3, obs, headline-1e6, omiga-full, b3c-partial; RESULTS.md); or give the grid
+    with the options below"""
     algorithms: tuple[Literal["b3c", "omiga"], ...] = ("b3c",)
     """algorithms of an ad-hoc grid"""
     tasks: tuple[str, ...] = ()

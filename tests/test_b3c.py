@@ -156,9 +156,9 @@ def test_short_run_learns_saves_and_reloads(tiny_hck1, tmp_path, comm):
     assert reload.returncode == 0, reload.stderr
     assert f"return {trained_return:.1f}" in reload.stdout  # the reloaded actor takes the same actions
     shuffled = run("--eval-only", str(tmp_path / "runs" / "short" / "model.pt"), "--eval-episodes", "2",
-                   "--messages", "shuffled", cwd=tmp_path)
+                   "--messages", "others-shuffled", cwd=tmp_path)
     if comm == "--comm":
-        assert shuffled.returncode == 0 and "messages shuffled): return" in shuffled.stdout, shuffled.stderr
+        assert shuffled.returncode == 0 and "messages others-shuffled): return" in shuffled.stdout, shuffled.stderr
     else:
         assert shuffled.returncode != 0 and "does not communicate" in shuffled.stderr
     card = json.load(open(tmp_path / "runs" / "short" / "dataset.json"))

@@ -18,7 +18,8 @@ import omiga_coda
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-@pytest.mark.parametrize("name", ["Communication", "soft_update", "replace_received_messages", "evaluate"])
+@pytest.mark.parametrize("name", ["Communication", "soft_update", "attend", "derangement", "replace_received_messages",
+                                  "evaluate"])
 def test_pieces_in_both_files_are_the_same_code(name):
     assert inspect.getsource(getattr(b3c_coda, name)) == inspect.getsource(getattr(omiga_coda, name))
 
@@ -74,26 +75,80 @@ def test_trains_on_a_published_omiga_file(tmp_path, script):
     assert torch.load(tmp_path / "runs" / "p" / "model.pt", weights_only=False)["obs_transform"] == "omiga"
 
 
-def test_message_replacement_for_evaluation():
-    """What the messages carry: shuffled gives every agent another environment's received messages, mean their
-    average over the environments; the agents' own encodings are untouched."""
-    import b3c_coda
-
-    torch.manual_seed(0)
-    actor = b3c_coda.Actor(n_agents=3, obs_dim=4, act_dim=2, hidden=16, comm=True)
-    obs = torch.randn(8, 3, 4)
-    own = actor.comm(actor.encoder(torch.cat([obs, actor.agent_ids.expand(8, -1, -1)], -1)))  # (E, N, d_k)
-    received = []
-    actor.trunk.register_forward_pre_hook(lambda module, inputs: received.append(inputs[0][..., -8:]))  # [e, m]
-    for messages in ("shuffled", "mean"):
-        hook = b3c_coda.replace_received_messages(actor, messages, torch.Generator().manual_seed(0))
-        actor.act(obs)
-        hook.remove()
-    shuffled, mean = received
-    assert not torch.equal(shuffled, own)
-    assert sorted(map(tuple, shuffled.reshape(8, -1).tolist())) == sorted(map(tuple, own.reshape(8, -1).tolist()))
-    torch.testing.assert_close(mean, own.mean(0, keepdim=True).expand_as(own))
+def received(actor, obs, messages, seed=0):
+    """What the policy layer gets from the communication module under a message ablation."""
+    got = []
+    handle = actor.trunk.register_forward_pre_hook(lambda module, inputs: got.append(inputs[0][..., -8:]))  # [e, m]
+    hook = b3c_coda.replace_received_messages(actor, messages, torch.Generator().manual_seed(seed))
     actor.act(obs)
-    torch.testing.assert_close(received[-1], own)  # the hooks are gone
+    handle.remove()
+    if hook is not None:
+        hook.remove()
+    return got[0]
+
+
+@pytest.fixture
+def actor_and_obs():
+    torch.manual_seed(0)
+    return b3c_coda.Actor(n_agents=3, obs_dim=4, act_dim=2, hidden=16, comm=True), torch.randn(5, 3, 4)
+
+
+def test_attention_written_out_is_the_communication_module(actor_and_obs):
+    actor, obs = actor_and_obs
+    e = actor.encoder(torch.cat([obs, actor.agent_ids.expand(5, -1, -1)], -1))
+    c = actor.comm.message(e)
+    heard = c[:, None].expand(-1, 3, -1, -1)  # every agent hears every agent's own message
+    torch.testing.assert_close(b3c_coda.attend(actor.comm, c, heard), actor.comm(e))
+    heads = b3c_coda.Communication(16, 8, heads=2)
+    c = heads.message(e)
+    torch.testing.assert_close(b3c_coda.attend(heads, c, c[:, None].expand(-1, 3, -1, -1)), heads(e))
+
+
+def test_others_shuffled_keeps_the_own_message_and_borrows_the_others_from_another_environment(actor_and_obs):
+    """With two environments the only derangement swaps them: agent i in environment 0 hears its own message and
+    the others' of environment 1, which is what it would receive with the others' observations of environment 1."""
+    actor, obs = actor_and_obs
+    obs = obs[:2]
+    got = received(actor, obs, "others-shuffled")
+    for i in range(3):
+        mixed = obs[[1, 0]].clone()
+        mixed[0, i] = obs[0, i]  # agent i keeps its observation; the others' come from environment 1
+        torch.testing.assert_close(got[0, i], received(actor, mixed, "own")[0, i])
+    assert not torch.allclose(got, received(actor, obs, "output-shuffled"))  # the old ablation also moved c^i
+
+
+def test_a_derangement_moves_every_environment():
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(50):
+        order = b3c_coda.derangement(5, generator, "cpu")
+        assert sorted(order.tolist()) == list(range(5)) and (order != torch.arange(5)).all()
+
+
+def test_others_mean_and_self_only(actor_and_obs):
+    actor, obs = actor_and_obs
+    e = actor.encoder(torch.cat([obs, actor.agent_ids.expand(5, -1, -1)], -1))
+    c = actor.comm.message(e)
+    heard = c.mean(0, keepdim=True).expand_as(c)[:, None].repeat(1, 3, 1, 1)
+    for i in range(3):
+        heard[:, i, i] = c[:, i]
+    torch.testing.assert_close(received(actor, obs, "others-mean"), b3c_coda.attend(actor.comm, c, heard))
+    obs = obs.clone().requires_grad_(True)
+    hook = b3c_coda.replace_received_messages(actor, "self-only", torch.Generator())
+    actor.act(obs)[:, 1].sum().backward()  # agent 1's action, with no one to listen to
+    hook.remove()
+    assert obs.grad[:, [0, 2]].abs().sum() == 0 and obs.grad[:, 1].abs().sum() > 0
+    W_v = actor.comm.query_key_value.weight.split(8)[2]
+    torch.testing.assert_close(received(actor, obs.detach(), "self-only"), actor.comm.norm(c + c @ W_v.T))
+
+
+def test_whole_output_ablations_and_their_refusals(actor_and_obs):
+    actor, obs = actor_and_obs
+    own = received(actor, obs, "own")
+    shuffled = received(actor, obs, "output-shuffled")
+    assert sorted(map(tuple, shuffled.reshape(5, -1).tolist())) == sorted(map(tuple, own.reshape(5, -1).tolist()))
+    torch.testing.assert_close(received(actor, obs, "output-mean"), own.mean(0, keepdim=True).expand_as(own))
+    torch.testing.assert_close(received(actor, obs, "own"), own)  # the hooks are gone
     with pytest.raises(ValueError, match="does not communicate"):
-        b3c_coda.replace_received_messages(b3c_coda.Actor(3, 4, 2, 16, comm=False), "mean", torch.Generator())
+        b3c_coda.replace_received_messages(b3c_coda.Actor(3, 4, 2, 16, comm=False), "others-mean", torch.Generator())
+    with pytest.raises(ValueError, match="needs at least 2 evaluation episodes"):
+        received(actor, obs[:1], "others-shuffled")
