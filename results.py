@@ -63,14 +63,32 @@ PAPER_TABLE_1 = {
 }
 
 
+PROTOCOL_ITERATIONS = 100_000  # the study's default run length; other lengths are a setting of their own
+
+
 @dataclass
 class Run:
-    name: str
-    column: str  # one of COLUMNS
-    args: dict  # args.md, values as written
-    evaluations: list  # (iteration, return mean, return std, normalised score)
-    dataset: dict  # dataset.json
+    name: str  # the folder's name, a label only
+    record: dict  # run.json
+    evaluations: list  # (iteration, return mean, return std, normalised score), checked by read_metrics
     messages: dict  # messages.json ({} if absent)
+
+    @property
+    def args(self) -> dict:
+        return self.record["args"]
+
+    @property
+    def in_effect(self) -> dict:
+        return self.record["in_effect"]
+
+    @property
+    def dataset(self) -> dict:
+        return self.record["dataset"]
+
+    @property
+    def column(self) -> str:
+        """omiga, b3c, omiga_coda or b3c_coda: the script and whether the actors communicate."""
+        return self.record["script"].split("_")[0] + ("_coda" if self.args["comm"] else "")
 
     @property
     def case(self) -> tuple:
@@ -79,8 +97,16 @@ class Run:
 
     @property
     def setting(self) -> str:
-        """'' for the protocol's settings, else the run name's suffix after the seed (e.g. 'alpha8.0')."""
-        return self.name.split("__", 4)[4] if self.name.count("__") >= 4 else ""
+        """'' for the protocol's settings, else what differs: a given alpha, another observation convention or
+        another run length (e.g. 'alpha8.0', 'obs_omiga', 'iterations1000000')."""
+        parts = []
+        if self.column.startswith("b3c") and self.args["alpha"] is not None:
+            parts.append(f"alpha{float(self.args['alpha'])}")
+        if self.args["obs_convention"] != "raw":
+            parts.append(f"obs_{self.args['obs_convention']}")
+        if self.args["iterations"] != PROTOCOL_ITERATIONS:
+            parts.append(f"iterations{self.args['iterations']}")
+        return "__".join(parts)
 
     @property
     def seed(self) -> int:
@@ -99,12 +125,6 @@ class Run:
     @property
     def normalised(self) -> float:
         return self.score / self.dataset["return_mean"]
-
-
-def read_args(path: str) -> dict:
-    with open(path) as f:
-        rows = [line.strip().strip("|").split("|") for line in f if line.startswith("| ") and "---" not in line]
-    return {key.strip(): value.strip() for key, value in rows[1:]}
 
 
 def evaluation_iterations(iterations: int, eval_every: int) -> list[int]:
@@ -150,23 +170,26 @@ def read_metrics(path: str, iterations: int, eval_every: int) -> list[tuple[int,
 
 
 def read_run(folder: str) -> Run:
-    name = os.path.basename(folder)
-    column = name.split("__")[0]
-    if column not in COLUMNS:
-        raise ValueError(f"{folder}: a run name starts with one of {COLUMNS}, not {column!r}")
-    args = read_args(os.path.join(folder, "args.md"))
-    evaluations = read_metrics(os.path.join(folder, "metrics.csv"), int(args["iterations"]), int(args["eval_every"]))
-    with open(os.path.join(folder, "dataset.json")) as f:
-        dataset = json.load(f)
+    """A run's record: run.json (what ran, with what), metrics.csv (checked), messages.json (a +CODA run's ablations)."""
+    path = os.path.join(folder, "run.json")
+    try:
+        with open(path) as f:
+            record = json.load(f)
+        args = record["args"]
+        evaluations = read_metrics(os.path.join(folder, "metrics.csv"), int(args["iterations"]), int(args["eval_every"]))
+    except (OSError, json.JSONDecodeError, KeyError, TypeError) as error:
+        raise ValueError(f"{folder}: not a run record ({type(error).__name__}: {error})") from None
+    if record.get("script") not in ("b3c_coda.py", "omiga_coda.py"):
+        raise ValueError(f"{path}: written by {record.get('script')!r}, not b3c_coda.py or omiga_coda.py")
     messages = {}
     if os.path.exists(os.path.join(folder, "messages.json")):
         with open(os.path.join(folder, "messages.json")) as f:
             messages = json.load(f)
-    return Run(name, column, args, evaluations, dataset, messages)
+    return Run(os.path.basename(folder), record, evaluations, messages)
 
 
 def read_runs(root: str = RESULTS) -> list[Run]:
-    folders = sorted(f for f in os.listdir(root) if os.path.isfile(os.path.join(root, f, "metrics.csv")))
+    folders = sorted(f for f in os.listdir(root) if os.path.isfile(os.path.join(root, f, "run.json")))
     return [read_run(os.path.join(root, f)) for f in folders]
 
 
@@ -186,12 +209,12 @@ def row_key(task: str, dataset: str) -> tuple:
 
 
 def fmt(values: list[float], digits=1) -> str:
-    """mean +- std (seeds); one seed has no std."""
+    """mean +- sample std (ddof 1) over seeds (their number); one seed has no std."""
     if not values:
         return ""
     if len(values) == 1:
         return f"{values[0]:.{digits}f} (1)"
-    return f"{np.mean(values):.{digits}f} +- {np.std(values):.{digits}f} ({len(values)})"
+    return f"{np.mean(values):.{digits}f} +- {np.std(values, ddof=1):.{digits}f} ({len(values)})"
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -218,119 +241,178 @@ def protocol() -> str:
   in the policy's forward pass grows through the dynamics), so runs made on two machines can see two
   samples of the same behaviour policies. Each run records its dataset (`dataset.json`) and is
   normalised by its own dataset's mean; a row whose runs saw different rollouts lists each one.
-- Each cell: mean +- std over seeds (number of seeds). Mean and max: the dataset's episode returns.
+- **Statistics:** each cell is the mean +- the sample standard deviation (ddof 1) over seeds, with the
+  number of seeds in brackets; one seed has no std. Aggregates over cases are rliable's (Agarwal et al.
+  2021): the interquartile mean (IQM) and mean of normalised scores and the probability of improvement
+  P(X+CODA > X) (the chance that a run of X+CODA on a case, drawn at random, beats a run of X on the same
+  case, averaged over cases), each with a 95 % stratified-bootstrap interval over the same number of
+  resamples. The count of same-seed pairs that X+CODA wins is a separate figure. A setting run on one
+  seed (the alpha sweep) gives no seed-level claim: its gaps are compared with the seed-to-seed spread
+  of the three-seed cases.
+- Mean and max: the dataset's episode returns.
 """
 
 
+def protocol_rows(table: dict) -> dict:
+    """(task, dataset) -> column -> complete runs at the protocol's settings, every case of Table 1 included."""
+    rows = {key: {} for key in PAPER_TABLE_1}
+    for family, task, dataset, setting in table:
+        if setting == "":
+            rows.setdefault((task, dataset), {}).update(table[(family, task, dataset, "")])
+    return dict(sorted(rows.items(), key=lambda kv: row_key(*kv[0])))
+
+
 def main_table(table: dict, normalised: bool) -> str:
-    cases = sorted([c for c in table if c[3] == ""], key=lambda c: row_key(c[1], c[2]))
-    rows = {}
-    for family, task, dataset, _ in cases:
-        rows.setdefault((task, dataset), {}).update(table[(family, task, dataset, "")])
+    """Table 1 in the paper's row order, every case; a cell not run yet says so."""
     # the paper's returns come from its own datasets, whose means are not ours: no paper column when normalised
     header = "| task-dataset | mean / max | " + " | ".join(
         LABELS[c] if normalised else f"{LABELS[c]} | paper" for c in COLUMNS) + " |\n|---|---|" + \
         ("---|" if normalised else "---|---|") * len(COLUMNS) + "\n"
     lines = []
-    for (task, dataset), columns in sorted(rows.items(), key=lambda kv: row_key(*kv[0])):
+    for (task, dataset), columns in protocol_rows(table).items():
         rollouts = sorted({(round(r.dataset["return_mean"], 1), round(r.dataset["return_max"], 1))
                            for runs in columns.values() for r in runs})  # several: rollouts on different CPUs
         paper = PAPER_TABLE_1.get((task, dataset))
         cells = []
         for i, column in enumerate(COLUMNS):
             runs = columns.get(column, [])
-            if normalised:
-                cells += [fmt([r.normalised for r in runs], 3)]
-            else:
-                cells += [fmt([r.score for r in runs]), f"{paper[i][0]:.1f} +- {paper[i][1]:.1f}" if paper else ""]
-        mean_max = " or ".join(f"{mean:.1f} / {top:.1f}" for mean, top in rollouts)
+            value = fmt([r.normalised for r in runs], 3) if normalised else fmt([r.score for r in runs])
+            cells += [value or "not run"] + ([] if normalised else [f"{paper[i][0]:.1f} +- {paper[i][1]:.1f}" if paper else ""])
+        mean_max = " or ".join(f"{mean:.1f} / {top:.1f}" for mean, top in rollouts) or "-"
         lines.append(f"| {task} {dataset} | {mean_max} | " + " | ".join(cells) + " |")
     return header + "\n".join(lines) + "\n"
 
 
-def aggregates(table: dict, reps: int) -> str:
-    """rliable's IQM and mean of normalised scores per group, and P(X+CODA > X). rliable needs as many seeds in
-    every case, so a group takes the largest block of cases x seeds: the seed count n, over the cases where both
-    variants have n complete seeds or more, that gives the most scores (the more seeds on a tie)."""
-    import warnings
+def group_cases(table: dict, family: str, observability: str) -> list:
+    return [c for c in sorted(table) if c[0] == family and c[3] == "" and
+            ((c[1] in FULLY_OBSERVABLE) == (observability == "full"))]
 
-    from rliable import library as rly
-    from rliable import metrics
 
-    warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)  # arch, under rliable 1.2
-    handlers = logging.root.handlers[:]  # rliable logs through the root logger, which configures it on first use
-
-    groups, pairs = {}, {}
+def blocks(table: dict) -> dict:
+    """(observability, family) -> (cases, {column: (seeds, cases) normalised scores}). rliable needs as many seeds
+    in every case, so a group takes the largest block of cases x seeds: the seed count n, over the cases where
+    both variants have n complete seeds or more, that gives the most scores (the more seeds on a tie)."""
+    out = {}
     for observability in ("full", "partial"):
         for family in ("omiga", "b3c"):
-            cases = [c for c in sorted(table) if c[0] == family and c[3] == "" and
-                     ((c[1] in FULLY_OBSERVABLE) == (observability == "full"))]
+            cases = group_cases(table, family, observability)
             seeds = [min(len(table[c].get(family, [])), len(table[c].get(f"{family}_coda", []))) for c in cases]
             if not any(seeds):
                 continue
             n = max(set(seeds) - {0}, key=lambda k: (k * sum(s >= k for s in seeds), k))
             cases = [c for c, s in zip(cases, seeds) if s >= n]
-            scores = {column: np.array([[r.normalised for r in table[c][column][:n]] for c in cases]).T
-                      for column in (family, f"{family}_coda")}  # (seeds, tasks)
-            for column, matrix in scores.items():
-                groups[(observability, column)] = (matrix, len(cases))
-            pairs[(observability, family)] = (scores[f"{family}_coda"], scores[family], len(cases))
+            out[(observability, family)] = (cases, {column: np.array([[r.normalised for r in table[c][column][:n]]
+                                                                      for c in cases]).T
+                                                    for column in (family, f"{family}_coda")})
+    return out
+
+
+def pairs_won(table: dict, family: str, observability: str) -> tuple[int, int]:
+    """Same-seed pairs (case, seed) of the group in which X+CODA scores higher than X, and all such pairs."""
+    won = total = 0
+    for case in group_cases(table, family, observability):
+        base = {r.seed: r.score for r in table[case].get(family, [])}
+        for r in table[case].get(f"{family}_coda", []):
+            if r.seed in base:
+                won, total = won + (r.score > base[r.seed]), total + 1
+    return won, total
+
+
+def rliable_estimates(scores, function, reps: int):
+    """rliable's point estimate and 95 % stratified-bootstrap interval, reproducibly seeded."""
+    import warnings
+
+    from rliable import library as rly
+
+    warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)  # arch, under rliable 1.2
+    handlers = logging.root.handlers[:]  # rliable logs through the root logger, which configures it on first use
+    np.random.seed(0)  # arch draws some of its resamples from numpy's global generator
+    point, interval = rly.get_interval_estimates({"x": scores}, function, reps=reps, random_state=np.random.RandomState(0))
+    logging.root.handlers = handlers
+    return np.ravel(point["x"]), np.asarray(interval["x"]).reshape(2, -1)
+
+
+def improvements(table: dict, reps: int) -> dict:
+    """(observability, family) -> P(X+CODA > X), its interval, the block's size, and the same-seed pairs won."""
+    from rliable import metrics
+
+    out = {}
+    for (observability, family), (cases, scores) in blocks(table).items():
+        (p,), ((lo,), (hi,)) = rliable_estimates((scores[f"{family}_coda"], scores[family]),
+                                                 metrics.probability_of_improvement, reps)
+        out[(observability, family)] = {"p": float(p), "lo": float(lo), "hi": float(hi), "cases": len(cases),
+                                        "seeds": scores[family].shape[0],
+                                        "pairs": pairs_won(table, family, observability)}
+    return out
+
+
+def aggregates(table: dict, reps: int, improvement: dict) -> str:
+    """rliable's IQM and mean of normalised scores per group, and the probability of improvement."""
+    from rliable import metrics
+
+    groups = blocks(table)
     if not groups:
         return "No case has complete runs of both variants yet.\n"
     aggregate = lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])  # noqa: E731
     lines = ["| observability | algorithm | cases x seeds | IQM [95 % CI] | mean [95 % CI] |", "|---|---|---|---|---|"]
-    for (observability, column), (matrix, n_cases) in groups.items():
-        np.random.seed(0)  # arch draws some of its resamples from numpy's global generator
-        point, interval = rly.get_interval_estimates({column: matrix}, aggregate, reps=reps,
-                                                     random_state=np.random.RandomState(0))
-        (iqm, mean), ((iqm_lo, mean_lo), (iqm_hi, mean_hi)) = point[column], interval[column]
-        lines.append(f"| {observability} | {LABELS[column]} | {n_cases} x {matrix.shape[0]} | "
-                     f"{iqm:.3f} [{iqm_lo:.3f}, {iqm_hi:.3f}] | {mean:.3f} [{mean_lo:.3f}, {mean_hi:.3f}] |")
-    lines += ["", "| observability | P(X+CODA > X) [95 % CI] | cases x seeds |", "|---|---|---|"]
-    for (observability, family), (coda, base, n_cases) in pairs.items():
-        np.random.seed(0)
-        point, interval = rly.get_interval_estimates({"p": (coda, base)}, metrics.probability_of_improvement,
-                                                     reps=reps // 10, random_state=np.random.RandomState(0))
-        lines.append(f"| {observability}, X = {LABELS[family]} | {float(point['p']):.3f} "
-                     f"[{interval['p'].ravel()[0]:.3f}, {interval['p'].ravel()[1]:.3f}] | {n_cases} x {coda.shape[0]} |")
-    logging.root.handlers = handlers
+    for (observability, family), (cases, scores) in groups.items():
+        for column, matrix in scores.items():
+            (iqm, mean), ((iqm_lo, mean_lo), (iqm_hi, mean_hi)) = rliable_estimates(matrix, aggregate, reps)
+            lines.append(f"| {observability} | {LABELS[column]} | {len(cases)} x {matrix.shape[0]} | "
+                         f"{iqm:.3f} [{iqm_lo:.3f}, {iqm_hi:.3f}] | {mean:.3f} [{mean_lo:.3f}, {mean_hi:.3f}] |")
+    lines += ["", "| observability | probability of improvement P(X+CODA > X) [95 % CI] | cases x seeds | "
+                  "same-seed pairs won by X+CODA |", "|---|---|---|---|"]
+    for (observability, family), e in improvement.items():
+        lines.append(f"| {observability}, X = {LABELS[family]} | {e['p']:.3f} [{e['lo']:.3f}, {e['hi']:.3f}] | "
+                     f"{e['cases']} x {e['seeds']} | {e['pairs'][0]} of {e['pairs'][1]} |")
     return "\n".join(lines) + "\n"
 
 
-def message_table(runs: list[Run]) -> str:
-    rows = [r for r in runs if r.complete and r.messages]
+ABLATIONS = ("own", "others-shuffled", "others-mean", "self-only", "output-shuffled", "output-mean")
+
+
+def message_table(runs: list[Run], table: dict) -> str:
+    """Every +CODA run's final actor under the message ablations, beside the same case's run without
+    communication (same seed)."""
+    rows = sorted((r for r in runs if r.complete and r.messages and r.column.endswith("_coda")),
+                  key=lambda r: (r.column, row_key(r.args["task"], r.args["dataset"]), r.setting, r.seed))
     if not rows:
         return "No +CODA run has its message evaluation yet.\n"
-    lines = ["| run | own messages | shuffled | mean message |", "|---|---|---|---|"]
+    lines = ["| run | observability | X, same seed | " + " | ".join(ABLATIONS) + " |",
+             "|---|---|---|" + "---|" * len(ABLATIONS)]
     for r in rows:
-        m = r.messages
-        lines.append(f"| {r.name} | {m['own'][0]:.1f} +- {m['own'][1]:.1f} | {m['shuffled'][0]:.1f} +- "
-                     f"{m['shuffled'][1]:.1f} | {m['mean'][0]:.1f} +- {m['mean'][1]:.1f} |")
+        family = r.column.split("_")[0]
+        base = [b.score for b in table[r.case].get(family, []) if b.seed == r.seed]
+        observability = "full" if r.args["task"] in FULLY_OBSERVABLE else "partial"
+        cells = [f"{r.messages[m][0]:.1f}" if m in r.messages else "-" for m in ABLATIONS]
+        lines.append(f"| {r.name} | {observability} | {f'{base[0]:.1f}' if base else '-'} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
-def alpha_sweep(runs: list[Run]) -> dict:
-    """(task, dataset) -> column -> alpha -> scores, for every B3C case run off Table 2's alpha. Only the seeds
-    the sweep ran count, at Table 2's alpha too, so that every alpha is compared on the same seeds."""
+def alpha_sweep(runs: list[Run]) -> tuple[dict, dict]:
+    """(task, dataset) -> column -> alpha -> scores, for every B3C case run off Table 2's alpha, and (task, dataset)
+    -> Table 2's alpha. Only the seeds the sweep ran count, at Table 2's alpha too, so that every alpha is
+    compared on the same seeds."""
     swept = defaultdict(set)  # (task, dataset, column) -> seeds run at some other alpha
     for r in runs:
         if r.complete and r.setting.startswith("alpha") and r.column in ("b3c", "b3c_coda"):
             swept[(r.args["task"], r.args["dataset"], r.column)].add(r.seed)
-    sweep = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    sweep, table_2 = defaultdict(lambda: defaultdict(lambda: defaultdict(list))), {}
     for r in runs:
         task, dataset = r.args["task"], r.args["dataset"]
         if r.complete and r.seed in swept.get((task, dataset, r.column), ()) and \
                 (r.setting == "" or r.setting.startswith("alpha")):
-            alpha = float(r.setting[5:]) if r.setting else table_2_alpha(task, dataset)
-            sweep[(task, dataset)][r.column][alpha].append(r.score)
-    return sweep
+            sweep[(task, dataset)][r.column][float(r.in_effect["alpha"])].append(r.score)
+            if r.in_effect["alpha_source"] == "paper Table 2":
+                table_2[(task, dataset)] = float(r.in_effect["alpha"])
+    return sweep, table_2
 
 
-def alpha_table(sweep: dict) -> str:
+def alpha_table(sweep: dict, table_2: dict) -> str:
     lines = ["| task-dataset | alpha | B3C | B3C+CODA |", "|---|---|---|---|"]
     for (task, dataset), columns in sorted(sweep.items()):
         for alpha in sorted({a for alphas in columns.values() for a in alphas}):
-            label = f"{alpha:g}" + (" (Table 2)" if alpha == table_2_alpha(task, dataset) else "")
+            label = f"{alpha:g}" + (" (Table 2)" if alpha == table_2.get((task, dataset)) else "")
             lines.append(f"| {task} {dataset} | {label} | " + " | ".join(
                 fmt(columns.get(column, {}).get(alpha, [])) for column in ("b3c", "b3c_coda")) + " |")
     return "\n".join(lines) + "\n"
@@ -355,7 +437,7 @@ def status(runs: list[Run]) -> str:
 
     complete = {r.name for r in runs if r.complete}
     lines = ["| suite | runs complete | cases complete | cases to finish |", "|---|---|---|---|"]
-    for name in ("tier1", "tier2", "tier3"):
+    for name in sweep.SUITES:
         cases = defaultdict(list)
         for spec in sweep.suite(name):
             cases[(LABELS[spec.algorithm], spec.task, spec.dataset)].append(spec.name in complete)
@@ -430,15 +512,36 @@ def figure_4(table: dict, figures: str, plt) -> str:
     return save(fig, "figure4_normalised_scores.png", figures)
 
 
-def figure_5(table: dict, figures: str, plt) -> tuple[str, str]:
-    from scipy.stats import spearmanr
-
+def cv_and_gain(table: dict) -> list[tuple[float, float, str]]:
+    """(dataset CV, normalised gain of B3C+CODA over B3C, label) per partially observable MuJoCo case (Fig. 5)."""
     points = []
     for (family, task, dataset, setting), columns in sorted(table.items()):
         if family == "b3c" and setting == "" and task not in FULLY_OBSERVABLE and task.startswith(("hc", "sw")) \
                 and columns.get("b3c") and columns.get("b3c_coda"):
             gain = np.mean([r.normalised for r in columns["b3c_coda"]]) - np.mean([r.normalised for r in columns["b3c"]])
-            points.append((dataset_mean_of(columns["b3c"] + columns["b3c_coda"], "cv"), gain, f"{task} {dataset}"))
+            points.append((dataset_mean_of(columns["b3c"] + columns["b3c_coda"], "cv"), float(gain), f"{task} {dataset}"))
+    return points
+
+
+def rank_correlation(points: list, reps: int) -> dict | None:
+    """Spearman's rho of gain against CV, with a 95 % bootstrap interval over the cases (resampled with
+    replacement; resamples whose CVs or gains are all equal are skipped). None below 3 cases or when rho
+    is undefined."""
+    from scipy.stats import spearmanr
+
+    cvs, gains = np.array([p[0] for p in points]), np.array([p[1] for p in points])
+    if len(points) < 3 or len(set(cvs)) == 1 or len(set(gains)) == 1:
+        return None
+    rng, resampled = np.random.default_rng(0), []
+    for _ in range(reps):
+        pick = rng.integers(len(points), size=len(points))
+        if len(set(cvs[pick])) > 1 and len(set(gains[pick])) > 1:
+            resampled.append(spearmanr(cvs[pick], gains[pick])[0])
+    lo, hi = np.percentile(resampled, [2.5, 97.5])
+    return {"rho": float(spearmanr(cvs, gains)[0]), "lo": float(lo), "hi": float(hi), "cases": len(points)}
+
+
+def figure_5(points: list, correlation: dict | None, figures: str, plt) -> tuple[str, str]:
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for cv, gain, label in points:
         ax.scatter(cv, gain, color="tab:red")
@@ -446,15 +549,32 @@ def figure_5(table: dict, figures: str, plt) -> tuple[str, str]:
     ax.axhline(0, color="k", lw=0.5)
     ax.set(xlabel="coefficient of variation of the dataset's returns", ylabel="normalised gain, B3C+CODA - B3C")
     fig.tight_layout()
-    cvs, gains = [point[0] for point in points], [point[1] for point in points]
-    if len(points) < 3:
-        text = f"{len(points)} partially observable MuJoCo datasets have both variants so far; a rank correlation needs 3."
-    elif len(set(cvs)) == 1 or len(set(gains)) == 1:
-        text = f"The {len(points)} datasets' CVs or gains are all equal, so a rank correlation is undefined."
+    if correlation is None:
+        text = (f"{len(points)} partially observable MuJoCo datasets have both variants so far; a rank correlation "
+                f"needs 3 with CVs and gains that are not all equal.")
     else:
-        rho, p = spearmanr(cvs, gains)
-        text = f"Spearman rank correlation over {len(points)} datasets: {rho:.2f} (p = {p:.2f})."
+        text = (f"Spearman rank correlation over {correlation['cases']} of the paper's 18 datasets: "
+                f"{correlation['rho']:.2f} [95 % bootstrap interval over the datasets {correlation['lo']:.2f}, "
+                f"{correlation['hi']:.2f}].")
     return save(fig, "figure5_gain_against_cv.png", figures), text
+
+
+def long_runs_figure(table: dict, figures: str, plt) -> str | None:
+    """Runs of 1e6 iterations beside the same case's 1e5 runs (mean over seeds)."""
+    long = sorted(c for c in table if "iterations" in c[3])
+    if not long:
+        return None
+    fig, axes = plt.subplots(1, len(long), figsize=(5 * len(long), 3.2), squeeze=False)
+    for ax, case in zip(axes.flat, long):
+        for setting, style in ((case[3], "-"), ("", ":")):
+            for column, runs in sorted(table.get(case[:3] + (setting,), {}).items()):
+                x = np.array([e[0] for e in runs[0].evaluations])
+                y = np.array([[e[1] for e in r.evaluations] for r in runs if len(r.evaluations) == len(x)])
+                ax.plot(x, y.mean(0), style, label=f"{LABELS[column]}, {x[-1]:.0e} iterations ({len(y)})")
+        ax.set(title=" ".join((LABELS[case[0]], case[1], case[2])), xlabel="iteration", ylabel="evaluation return")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return save(fig, "long_runs.png", figures)
 
 
 def figure_3(sweep: dict, figures: str, plt) -> str:
@@ -470,17 +590,91 @@ def figure_3(sweep: dict, figures: str, plt) -> str:
     return save(fig, "figure3_alpha.png", figures)
 
 
-def table_2_alpha(task: str, dataset: str) -> float:
-    import b3c_coda
+def interval_verdict(estimate: dict | None, null: float, cases: int, of: int, gain_expected: bool) -> str:
+    """The verdict on a claim that rests on an interval: whether it excludes the value of no effect."""
+    if estimate is None:
+        return "open: no case run yet"
+    if estimate.get("seeds", 3) < 2:
+        return f"open: {cases} of {of} cases run, on one seed: no interval"
+    if estimate["lo"] > null:
+        found = "a clear gain"
+    elif estimate["hi"] < null:
+        found = "a clear loss"
+    else:
+        found = "no clear effect"
+    agrees = (found == "a clear gain") if gain_expected else (found == "no clear effect")
+    verdict = ("reproduced" if agrees else "not reproduced") + f" ({found})"
+    return verdict if cases >= of else f"open: {cases} of {of} cases run; so far {verdict}"
 
-    return float(b3c_coda.paper_alpha_m(task, dataset)[0])
+
+def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlation: dict | None) -> str:
+    """The paper's claims, one row each: our evidence, how much of it there is, and a verdict by the rule the
+    row states."""
+    rows = protocol_rows(table)
+    four = [(key, columns) for key, columns in rows.items() if all(columns.get(c) for c in COLUMNS)]
+    best = sum(max(np.mean([r.score for r in columns[c]]) for c in ("omiga_coda", "b3c_coda")) >
+               max(np.mean([r.score for r in columns[c]]) for c in ("omiga", "b3c")) for _, columns in four)
+    verdict_1 = (f"open: {len(four)} of 33 cases have all four variants" if len(four) < 33 else
+                 "reproduced" if best >= 31 else f"not reproduced ({best} of 33)")
+    full = [(key, columns) for key, columns in rows.items() if key[0] in FULLY_OBSERVABLE and
+            columns.get("omiga") and columns.get("omiga_coda")]
+    gains = [np.mean([r.score for r in c["omiga_coda"]]) - np.mean([r.score for r in c["omiga"]]) for _, c in full]
+    ahead, behind = sum(g > 0 for g in gains), sum(g < 0 for g in gains)
+    seeds_2 = sorted({min(len(c["omiga"]), len(c["omiga_coda"])) for _, c in full})
+    verdict_2 = (f"open: {len(full)} of 12 cases run" if len(full) < 12 else
+                 "reproduced" if ahead >= 6 and behind <= 2 else "not reproduced")
+
+    def improvement_row(claim, key, of, gain_expected):
+        e = improvement.get(key)
+        evidence = (f"P(X+CODA > X) = {e['p']:.3f} [{e['lo']:.3f}, {e['hi']:.3f}]; X+CODA wins {e['pairs'][0]} of "
+                    f"{e['pairs'][1]} same-seed pairs" if e else "-")
+        size = f"{e['cases']} x {e['seeds']}" if e else "0"
+        return f"| {claim} | {evidence} | {size} | {interval_verdict(e, 0.5, e['cases'] if e else 0, of, gain_expected)} |"
+
+    alpha_lines = []
+    for (task, dataset), columns in sorted(sweep.items()):
+        b3c, coda = columns.get("b3c", {}), columns.get("b3c_coda", {})
+        if 8.0 in b3c and 4.0 in b3c and coda:
+            best_alpha = max(coda, key=lambda a: np.mean(coda[a]))
+            alpha_lines.append(f"{task} {dataset}: B3C {np.mean(b3c[4.0]):.1f} at alpha 4, {np.mean(b3c[8.0]):.1f} at 8; "
+                               f"B3C+CODA best at alpha {best_alpha:g}")
+    seeds_alpha = sorted({len(v) for columns in sweep.values() for alphas in columns.values() for v in alphas.values()})
+    correlation_evidence = (f"Spearman rho = {correlation['rho']:.2f} [{correlation['lo']:.2f}, {correlation['hi']:.2f}]"
+                            if correlation else "-")
+    lines = [
+        "| the paper's claim | our evidence | cases x seeds | verdict |", "|---|---|---|---|",
+        f"| B3C+CODA or OMIGA+CODA beats both baselines in 31 of the 33 cases (Table 1) | the better CODA variant "
+        f"beats the better baseline (mean over seeds) in {best} of the {len(four)} cases with all four | "
+        f"{len(four)} of 33 | {verdict_1} |",
+        f"| OMIGA+CODA improves on OMIGA in 6 of the 12 fully observable cases and falls behind in 2 (Sec. 4.3.2) | "
+        f"ahead in {ahead}, behind in {behind} of {len(full)} cases (mean over seeds) | {len(full)} x "
+        f"{'/'.join(map(str, seeds_2)) or 0} | {verdict_2} |",
+        improvement_row("Under partial observability communication improves B3C (Sec. 4.3.1)", ("partial", "b3c"), 21,
+                        True),
+        improvement_row("With full observability B3C gains little from communication (Sec. 4.3.2)", ("full", "b3c"), 12,
+                        False),
+        improvement_row("Under partial observability OMIGA gains little from communication (Sec. 4.3.1)",
+                        ("partial", "omiga"), 21, False),
+        f"| B3C falls at a high alpha while B3C+CODA stays robust, best at alpha 8 (Fig. 3) | "
+        f"{'; '.join(alpha_lines) or '-'} | {len(sweep)} x {'/'.join(map(str, seeds_alpha)) or 0} | "
+        f"open: one seed per alpha, no seed-level claim (compare the gaps with the three-seed cases' spread) |",
+        f"| The communication gain grows with the CV of the dataset's returns (Fig. 5) | {correlation_evidence} | "
+        f"{correlation['cases'] if correlation else 0} of 18 datasets | "
+        f"{interval_verdict(correlation, 0.0, correlation['cases'] if correlation else 0, 18, True)} |",
+    ]
+    rule = ("Verdicts: an interval claim is reproduced when the 95 % interval excludes the value of no effect (0.5 "
+            "for a probability of improvement, 0 for a correlation) on the side the paper finds, or includes it "
+            "where the paper finds no gain; a count claim is judged once every case has run. Until every case of "
+            "a claim has run its verdict is open, with what the cases so far show.")
+    return "\n".join(lines) + "\n\n" + rule + "\n"
 
 
 # ---------------------------------------------------------------------------------------------------
 
 
-def report(root: str = RESULTS, reps: int = 5000) -> str:
-    """RESULTS.md's text; writes the figures. `reps`: bootstrap resamples of the aggregates' intervals."""
+def report(root: str = RESULTS, reps: int = 2000) -> str:
+    """RESULTS.md's text and the README's results block; writes the figures. `reps`: bootstrap resamples of
+    every interval."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -490,54 +684,105 @@ def report(root: str = RESULTS, reps: int = 5000) -> str:
     table = by_case(runs)
     figures = os.path.join(root, "figures")
     os.makedirs(figures, exist_ok=True)
-    parts = ["# Results\n\n", "Generated by `python results.py` from `results/`; do not edit by hand.\n\n", protocol(),
+    improvement = improvements(table, reps) if table else {}
+    sweep, table_2 = alpha_sweep(runs)
+    points = cv_and_gain(table)
+    correlation = rank_correlation(points, reps)
+    parts = ["# Results\n\n", "Generated by `python results.py` from `results/`; do not edit by hand. The analysis of "
+             "what agrees with the paper and what does not, case by case, is [results/analysis.md](results/analysis.md)."
+             "\n\n## The paper's claims\n\n", claims(table, improvement, sweep, table_2, correlation), "\n", protocol(),
              "\n## Status\n\n", status(runs)]
     if table:
         parts += ["\n## Table 1: returns\n\n", main_table(table, normalised=False),
                   "\n## Table 1: normalised scores (score / dataset mean)\n\n", main_table(table, normalised=True),
-                  "\n## Aggregates (rliable)\n\n", aggregates(table, reps),
-                  "\n## What the messages carry\n\n",
-                  "Each +CODA run's final actor evaluated with every agent's received messages as trained, shuffled "
-                  "across the evaluation environments, or replaced by their mean over them (`--eval-only ... "
-                  "--messages shuffled|mean`). A gain that vanishes when the messages are shuffled is a gain from "
-                  "communication.\n\n", message_table(runs),
+                  "\n## Aggregates (rliable)\n\n", aggregates(table, reps, improvement),
+                  "\n## What the messages carry\n\n", MESSAGES_TEXT, message_table(runs, table),
                   "\n## Other settings\n\n", settings_table(table)]
         parts += [f"\n## Figures\n\nLearning curves: mean over seeds, band from the lowest to the highest seed, dotted line at "
                   f"the dataset's mean return.\n\n![learning curves]({learning_curves(table, figures, plt)})\n",
                   f"\n![normalised scores, as the paper's Fig. 4]({figure_4(table, figures, plt)})\n"]
-        path, text = figure_5(table, figures, plt)
+        path, text = figure_5(points, correlation, figures, plt)
         parts += [f"\n![communication gain against CV, as the paper's Fig. 5]({path})\n\n{text}\n"]
-        sweep = alpha_sweep(runs)
+        long = long_runs_figure(table, figures, plt)
+        parts += ["\n## The paper's protocol: 1e6 iterations\n\n" + (
+            f"Solid: 1e6 iterations evaluated every 5e4; dotted: the same case at 1e5.\n\n![1e6 runs]({long})\n" if long
+            else "No 1e6 run has finished yet (`python sweep.py --suite headline-1e6`).\n")]
         if sweep:
             parts += ["\n## Score against alpha (the paper's Fig. 3)\n\nB3C's RL coefficient alpha (Eq. 7; a higher alpha "
                       "weighs the critic more against behaviour cloning), on the seeds the sweep ran.\n\n",
-                      alpha_table(sweep), f"\n![score against alpha, as the paper's Fig. 3]({figure_3(sweep, figures, plt)})\n"]
+                      alpha_table(sweep, table_2), f"\n![score against alpha, as the paper's Fig. 3]({figure_3(sweep, figures, plt)})\n"]
         plt.close("all")
-    analysis = os.path.join(root, "analysis.md")
-    if os.path.exists(analysis):
-        with open(analysis) as f:
-            parts += ["\n", f.read()]
-    return "".join(parts)
+    return "".join(parts), readme_table(table, improvement)
+
+
+MESSAGES_TEXT = """Each +CODA run's final actor (`results/<run>/actor.pt`) evaluated on its training seed's evaluation
+episodes with what it hears replaced (`--eval-only ... --messages <ablation>`), beside the same seed's run
+without communication. `others-shuffled`, `others-mean` and `self-only` keep every agent's own message c^i and
+replace only what the other agents send: their messages of another evaluation environment (a new
+derangement every step), their mean over the environments, or nothing (attention on the agent itself). A
+drop from `own` to `others-shuffled` is what the others' messages carry; it is a test of communication only
+beside the controls, the fully observable and expert cases, where the others can tell an agent nothing new.
+`output-shuffled` and `output-mean` replace the communication module's whole output, the agent's own message
+included, so a drop there does not say that the others' messages matter. Runs recorded before the fair
+ablation have only the output ablations (`-`: not measured).
+
+"""
+
+
+README_BEGIN, README_END = "<!-- results table: written by python results.py -->", "<!-- end of results table -->"
+
+
+def readme_table(table: dict, improvement: dict) -> str:
+    """The README's results: every case run at the protocol's settings with both variants, beside the paper."""
+    lines = ["| algorithm | task-dataset | without comm | with comm (CODA) | paper: without / with |", "|---|---|---|---|---|"]
+    for family in ("b3c", "omiga"):
+        for (task, dataset), columns in protocol_rows(table).items():
+            base, coda = columns.get(family), columns.get(f"{family}_coda")
+            if base and coda:
+                paper = PAPER_TABLE_1.get((task, dataset))
+                cited = (f"{paper[COLUMNS.index(family)][0]:.1f} / {paper[COLUMNS.index(family + '_coda')][0]:.1f}"
+                         if paper else "-")
+                lines.append(f"| {LABELS[family]} | {task} {dataset} | {fmt([r.score for r in base])} | "
+                             f"{fmt([r.score for r in coda])} | {cited} |")
+    e = improvement.get(("partial", "b3c"))
+    if e:
+        lines += ["", f"Under partial observability, over {e['cases']} cases x {e['seeds']} seeds: probability of "
+                      f"improvement P(B3C+CODA > B3C) = {e['p']:.3f} [95 % CI {e['lo']:.3f}, {e['hi']:.3f}] (rliable); "
+                      f"B3C+CODA wins {e['pairs'][0]} of the {e['pairs'][1]} same-seed pairs of all partially observable B3C "
+                      f"cases run."]
+    return "\n".join(lines) + "\n"
+
+
+def with_readme_table(readme: str, table_text: str) -> str:
+    """The README with its generated block replaced."""
+    if README_BEGIN not in readme or README_END not in readme:
+        raise ValueError(f"README.md lacks the markers {README_BEGIN} and {README_END}")
+    head, rest = readme.split(README_BEGIN, 1)
+    return head + README_BEGIN + "\n" + table_text + rest[rest.index(README_END):]
 
 
 @dataclass
 class Args:
     """Write RESULTS.md and results/figures/*.png from the run records in results/."""
 
-    reps: int = 5000
-    """bootstrap resamples of the aggregates' 95 % intervals"""
+    reps: int = 2000
+    """bootstrap resamples of every 95 % interval (the aggregates, the probability of improvement, the rank
+    correlation)"""
 
 
 if __name__ == "__main__":
     import tyro
 
     args = tyro.cli(Args)
+    readme_path = os.path.join(os.path.dirname(RESULTS), "README.md")
     try:
-        text = report(reps=args.reps)
+        text, table_text = report(reps=args.reps)
+        with open(readme_path) as f:
+            readme = with_readme_table(f.read(), table_text)
     except ValueError as error:  # a record that fails the checks: name the file and the row, write nothing
         raise SystemExit(f"error: {error}") from None
-    path = os.path.join(os.path.dirname(RESULTS), "RESULTS.md")
-    with open(f"{path}.tmp", "w") as f:
-        f.write(text)
-    os.replace(f"{path}.tmp", path)
-    print(f"wrote {path} and {os.path.join(RESULTS, 'figures')}/")
+    for path, content in ((os.path.join(os.path.dirname(RESULTS), "RESULTS.md"), text), (readme_path, readme)):
+        with open(f"{path}.tmp.{os.getpid()}", "w") as f:
+            f.write(content)
+        os.replace(f"{path}.tmp.{os.getpid()}", path)
+    print(f"wrote RESULTS.md, the results table of README.md and {os.path.join(RESULTS, 'figures')}/")

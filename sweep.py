@@ -82,11 +82,19 @@ def grid(algorithms, tasks_datasets, seeds, alphas=(None,), variants=(True, Fals
 
 def table_2_alphas(task: str, dataset: str, alphas) -> list:
     """An alpha sweep: Table 2's alpha is the protocol's run (no suffix), the others are named by their value."""
-    sys.path.insert(0, ROOT)
-    import b3c_coda
+    table_2 = TIER_3_TABLE_2_ALPHA.get((task, dataset))
+    if table_2 is None:
+        sys.path.insert(0, ROOT)
+        import b3c_coda  # imports torch: only an ad-hoc alpha grid needs it
 
-    chosen = b3c_coda.paper_alpha_m(task, dataset)
-    return [None if chosen and float(a) == float(chosen[0]) else float(a) for a in alphas]
+        chosen = b3c_coda.paper_alpha_m(task, dataset)
+        table_2 = chosen[0] if chosen else None
+    return [None if table_2 is not None and float(a) == float(table_2) else float(a) for a in alphas]
+
+
+# Table 2's alpha on the two cases of the alpha sweep (b3c_coda.PAPER_ALPHA_M; a test keeps them equal), so that
+# listing the suites (results.py's status) needs no torch
+TIER_3_TABLE_2_ALPHA = {("hc-k1", "m2"): 4, ("hc-k0", "m1-m2"): 1}
 
 
 # partially observable MuJoCo cases run by tier1 and tier2 (and hc-k1 m2 at Table 2's alpha by tier3)
@@ -124,9 +132,10 @@ def suite(name: str) -> list[Spec]:
 
 def evaluations(folder: str) -> list[tuple[int, float, float, float]]:
     """The evaluations of a run's record (results.read_metrics checks every row); [] before the first."""
-    if not os.path.exists(os.path.join(folder, "metrics.csv")) or not os.path.exists(os.path.join(folder, "args.md")):
+    if not os.path.exists(os.path.join(folder, "metrics.csv")) or not os.path.exists(os.path.join(folder, "run.json")):
         return []
-    args = results.read_args(os.path.join(folder, "args.md"))
+    with open(os.path.join(folder, "run.json")) as f:
+        args = json.load(f)["args"]
     return results.read_metrics(os.path.join(folder, "metrics.csv"), int(args["iterations"]), int(args["eval_every"]))
 
 

@@ -24,6 +24,20 @@ def test_suites_have_the_documented_runs():
     assert "--time-limits-terminal" in pp.command(100, 10)  # the paper's convention on predator-prey
     with pytest.raises(ValueError, match="unknown suite 'tier9'"):
         sweep.suite("tier9")
+    import b3c_coda
+
+    for (task, dataset), alpha in sweep.TIER_3_TABLE_2_ALPHA.items():  # the copy results.py reads without torch
+        assert b3c_coda.paper_alpha_m(task, dataset)[0] == alpha
+
+
+def test_the_study_suites_cover_the_cases_the_paper_claims_about():
+    omiga = {(s.task, s.dataset) for s in sweep.suite("omiga-full")}
+    assert len(omiga) == 11 and ("hop", "mr") not in omiga and all(s.algorithm == "omiga" for s in sweep.suite("omiga-full"))
+    partial = {(s.task, s.dataset) for s in sweep.suite("b3c-partial")} | sweep.PARTIAL_CASES_RUN
+    assert len(partial) == 18  # with the cases tier 1 and 2 ran, every partially observable MuJoCo case
+    long = sweep.suite("headline-1e6")
+    assert {s.name for s in long} == {"b3c_coda__hc-k1__e-m2__0__iterations1000000", "b3c__hc-k1__e-m2__0__iterations1000000"}
+    assert "1000000" in long[0].command(100_000, 10_000) and "50000" in long[0].command(100_000, 10_000)
 
 
 def sweep_args(tmp_path, dataset, **kw):
