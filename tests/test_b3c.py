@@ -13,7 +13,7 @@ import torch
 
 import b3c_coda
 import data
-from conftest import assert_reload_gives_identical_actions
+from conftest import assert_reload_gives_identical_actions, run_warm
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -145,22 +145,23 @@ def read_metrics(run_dir):
 
 @pytest.mark.parametrize("comm", ["--comm", "--no-comm"])
 def test_short_run_learns_saves_and_reloads(tiny_hck1, tmp_path, comm):
-    result = run("--task", "hc-k1", "--dataset", tiny_hck1, comm, "--iterations", "200", "--log-every", "50",
-                 "--eval-every", "200", "--eval-episodes", "2", "--hidden", "64", "--run-name", "short", cwd=tmp_path)
-    assert result.returncode == 0, result.stderr
+    model = str(tmp_path / "runs" / "short" / "model.pt")
+    (code, _, err), (_, reload, _), (shuffled_code, shuffled, shuffled_err) = run_warm("b3c_coda.py", [
+        [["--task", "hc-k1", "--dataset", tiny_hck1, comm, "--iterations", "200", "--log-every", "50", "--eval-every",
+          "200", "--eval-episodes", "2", "--hidden", "64", "--run-name", "short", "--threads", "1"], None],
+        [["--eval-only", model, "--eval-episodes", "2", "--threads", "1"], None],
+        [["--eval-only", model, "--eval-episodes", "2", "--messages", "others-shuffled", "--threads", "1"], None]],
+        tmp_path)
+    assert code == 0, err
     rows = read_metrics(tmp_path / "runs" / "short")
     losses = [float(r["critic_loss"]) for r in rows]
     assert all(math.isfinite(x) for x in losses) and losses[-1] < losses[0]
     trained_return = float(rows[-1]["eval_return_mean"])
-    reload = run("--eval-only", str(tmp_path / "runs" / "short" / "model.pt"), "--eval-episodes", "2", cwd=tmp_path)
-    assert reload.returncode == 0, reload.stderr
-    assert f"return {trained_return:.1f}" in reload.stdout  # the reloaded actor takes the same actions
-    shuffled = run("--eval-only", str(tmp_path / "runs" / "short" / "model.pt"), "--eval-episodes", "2",
-                   "--messages", "others-shuffled", cwd=tmp_path)
+    assert f"return {trained_return:.1f}" in reload  # the reloaded actor takes the same actions
     if comm == "--comm":
-        assert shuffled.returncode == 0 and "messages others-shuffled): return" in shuffled.stdout, shuffled.stderr
+        assert shuffled_code == 0 and "messages others-shuffled): return" in shuffled, shuffled_err
     else:
-        assert shuffled.returncode != 0 and "does not communicate" in shuffled.stderr
+        assert shuffled_code != 0 and "does not communicate" in shuffled_err
     card = json.load(open(tmp_path / "runs" / "short" / "dataset.json"))
     assert card["episodes"] == 4 and card["return_max"] == pytest.approx(data.card(data.load_npz(tiny_hck1))["return_max"])
 

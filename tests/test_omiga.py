@@ -11,7 +11,7 @@ import pytest
 import torch
 
 import data
-from conftest import assert_reload_gives_identical_actions
+from conftest import assert_reload_gives_identical_actions, run_warm
 import omiga_coda
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -135,19 +135,18 @@ def test_checkpoint_reload_gives_identical_actions(tiny_hck1, tmp_path):
 
 @pytest.mark.parametrize("comm", ["--comm", "--no-comm"])
 def test_short_run_is_finite_and_reloads(tiny_hck1, tmp_path, comm):
-    def run(*args):
-        return subprocess.run([sys.executable, os.path.join(ROOT, "omiga_coda.py"), *args], cwd=tmp_path,
-                              capture_output=True, text=True, timeout=600)
-    result = run("--task", "hc-k1", "--dataset", tiny_hck1, comm, "--iterations", "200", "--log-every", "50",
-                 "--eval-every", "200", "--eval-episodes", "2", "--hidden", "64", "--threads", "1", "--run-name", "s")
-    assert result.returncode == 0, result.stderr
+    (code, _, err), (reload_code, reload, _) = run_warm("omiga_coda.py", [
+        [["--task", "hc-k1", "--dataset", tiny_hck1, comm, "--iterations", "200", "--log-every", "50", "--eval-every",
+          "200", "--eval-episodes", "2", "--hidden", "64", "--threads", "1", "--run-name", "s"], None],
+        [["--eval-only", str(tmp_path / "runs" / "s" / "model.pt"), "--eval-episodes", "2", "--threads", "1"], None]],
+        tmp_path)
+    assert code == 0 and reload_code == 0, err
     with open(tmp_path / "runs" / "s" / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 4
     assert all(math.isfinite(float(r[k])) for r in rows for k in ("policy_loss", "q_loss", "v_loss"))
     assert float(rows[-1]["q_loss"]) < float(rows[0]["q_loss"])
-    reload = run("--eval-only", str(tmp_path / "runs" / "s" / "model.pt"), "--eval-episodes", "2")
-    assert f"return {float(rows[-1]['eval_return_mean']):.1f}" in reload.stdout, reload.stderr
+    assert f"return {float(rows[-1]['eval_return_mean']):.1f}" in reload
 
 
 @pytest.mark.parametrize("action_eps", ["0", "1e-8"])
