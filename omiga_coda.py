@@ -503,7 +503,7 @@ def evaluate_saved_model(args: Args):
 SCRIPTS = ("b3c_coda.py", "omiga_coda.py")
 # arguments a resumed run may change: they do not change what it computes
 CHANGEABLE_ON_RESUME = ("iterations", "threads", "device", "resume", "run_name", "log_every", "save_model",
-                        "eval_only", "messages", "benchmark")
+                        "eval_only", "messages", "eval_output", "benchmark")
 
 
 def common_argument_problems(args) -> list[str]:
