@@ -211,6 +211,34 @@ def collect(spec: Spec, workdir: str, results_dir: str, eval_episodes: int = 0):
         os.replace(os.path.join(target, f"messages.json.tmp.{os.getpid()}"), os.path.join(target, "messages.json"))
 
 
+# what park() copies, the checkpoint first: metrics.csv, written before every checkpoint, then holds every row up to
+# the copied checkpoint (resume drops the later ones)
+PARKED = ("checkpoint.pt", "metrics.csv", "run.json", "args.md", "dataset.json", "model.pt")
+
+
+def park(spec: Spec, workdir: str, results_dir: str) -> bool:
+    """Copy an unfinished run's checkpoint and record to results/<run>/in_progress/, so that a sweep on another
+    machine, or after runs/ is gone, resumes it instead of starting again. False if it has no checkpoint."""
+    run_dir, parked = os.path.join(workdir, "runs", spec.name), os.path.join(results_dir, spec.name, "in_progress")
+    if not os.path.exists(os.path.join(run_dir, "checkpoint.pt")):
+        return False
+    os.makedirs(parked, exist_ok=True)
+    for name in PARKED:
+        if os.path.exists(os.path.join(run_dir, name)):
+            copy_atomic(os.path.join(run_dir, name), os.path.join(parked, name))
+    return True
+
+
+def unpark(spec: Spec, workdir: str, results_dir: str):
+    """A parked run whose runs/ folder holds no checkpoint goes back there, to be resumed."""
+    run_dir, parked = os.path.join(workdir, "runs", spec.name), os.path.join(results_dir, spec.name, "in_progress")
+    if os.path.exists(os.path.join(parked, "checkpoint.pt")) and not os.path.exists(os.path.join(run_dir, "checkpoint.pt")):
+        os.makedirs(run_dir, exist_ok=True)
+        for name in PARKED:
+            if os.path.exists(os.path.join(parked, name)):
+                copy_atomic(os.path.join(parked, name), os.path.join(run_dir, name))
+
+
 def status(spec: Spec, workdir: str, results_dir: str, iterations: int) -> str:
     iterations = spec.iterations or iterations
     if finished(os.path.join(results_dir, spec.name), iterations) and \
@@ -219,7 +247,10 @@ def status(spec: Spec, workdir: str, results_dir: str, iterations: int) -> str:
     done = evaluations(os.path.join(workdir, "runs", spec.name))
     if done and done[-1][0] >= iterations:
         return "trained"
-    return f"partial ({done[-1][0]:,})" if done else "todo"
+    if done:
+        return f"partial ({done[-1][0]:,})"
+    parked = evaluations(os.path.join(results_dir, spec.name, "in_progress"))
+    return f"parked ({parked[-1][0]:,})" if parked else "todo"
 
 
 def run_one(spec: Spec, workdir: str, results_dir: str, iterations: int, eval_every: int, eval_episodes: int) -> dict:
@@ -230,6 +261,7 @@ def run_one(spec: Spec, workdir: str, results_dir: str, iterations: int, eval_ev
     os.makedirs(os.path.dirname(log_path), exist_ok=True)
     start, iterations = time.time(), spec.iterations or iterations
     try:
+        unpark(spec, workdir, results_dir)
         command = spec.command(iterations, eval_every, eval_episodes)
         if os.path.exists(os.path.join(run_dir, "checkpoint.pt")):
             command.append("--resume")
@@ -242,6 +274,7 @@ def run_one(spec: Spec, workdir: str, results_dir: str, iterations: int, eval_ev
         if not finished(run_dir, iterations):
             raise ValueError(f"{run_dir}/metrics.csv does not reach iteration {iterations:,}")
         collect(spec, workdir, results_dir, eval_episodes)
+        shutil.rmtree(os.path.join(results_dir, spec.name, "in_progress"), ignore_errors=True)
         done = evaluations(os.path.join(results_dir, spec.name))
     except Exception as error:  # a failed collection or a refused record is reported like a failed run
         return {"name": spec.name, "ok": False, "seconds": time.time() - start, "tail": f"{type(error).__name__}: {error}"}
@@ -281,6 +314,9 @@ class Args:
     """runs at once on this machine (one torch thread each)"""
     dry_run: bool = False
     """list the runs and their state, run nothing"""
+    park: bool = False
+    """copy every unfinished run's checkpoint and record to results/<run>/in_progress/ and run nothing; commit
+    them, and a sweep elsewhere resumes those runs from there (a run longer than one machine's lease)"""
     results_dir: str = os.path.join(ROOT, "results")
     """where finished runs' records go"""
     workdir: str = ROOT
@@ -331,6 +367,10 @@ def main(args: Args) -> int:
         for spec in specs:
             print(f"{states[spec]:>18}  {spec.name}")
         print(f"{sum(s == 'done' for s in states.values())}/{len(specs)} done")
+        return 0
+    if args.park:
+        parked = [spec.name for spec in specs if states[spec] != "done" and park(spec, args.workdir, args.results_dir)]
+        print(f"parked {len(parked)} runs in {args.results_dir}/<run>/in_progress/: {', '.join(parked) or '-'}")
         return 0
     todo = [spec for spec in specs if states[spec] != "done"]
     print(f"{len(specs) - len(todo)}/{len(specs)} runs done; {len(todo)} to run with {args.launcher}", flush=True)

@@ -94,3 +94,25 @@ def test_dry_run_lists_states(tmp_path):
                              "--workdir", str(tmp_path), "--results-dir", str(tmp_path / "results")],
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 0 and "todo  omiga_coda__hop__mr__2" in result.stdout and "0/24 done" in result.stdout
+
+
+def test_a_parked_run_resumes_on_a_fresh_workdir(tiny_pp, tmp_path, capsys):
+    """--park copies an unfinished run's checkpoint and record to results/<run>/in_progress/; a sweep whose runs/
+    folder is gone (another machine) resumes from there and gives the record of a run never stopped."""
+    spec = sweep.Spec("b3c", False, "pp-0.5", tiny_pp, 0)
+    first, second, results_dir = tmp_path / "first", tmp_path / "second", tmp_path / "results"
+    first.mkdir()
+    subprocess.run(spec.command(20, 20, eval_episodes=2), cwd=first, check=True, capture_output=True)
+    grid = dict(algorithms=("b3c",), tasks=("pp-0.5",), datasets=(tiny_pp,), seeds=(0,), variants=("no-comm",),
+                iterations=40, eval_every=20, eval_episodes=2, results_dir=str(results_dir))
+    assert sweep.main(sweep.Args(**grid, workdir=str(first), park=True)) == 0
+    assert "parked 1 runs" in capsys.readouterr().out
+    assert sweep.status(spec, str(second), str(results_dir), 40) == "parked (20)"
+    assert sweep.main(sweep.Args(**grid, workdir=str(second))) == 0
+    assert "resumed" in (second / "logs" / f"{spec.name}.log").read_text()
+    assert not (results_dir / spec.name / "in_progress").exists()
+    straight = tmp_path / "straight"
+    straight.mkdir()
+    subprocess.run(spec.command(40, 20, eval_episodes=2), cwd=straight, check=True, capture_output=True)
+    strip = lambda path: [row.split(",")[:1] + row.split(",")[2:-1] for row in path.read_text().splitlines()]  # noqa: E731
+    assert strip(results_dir / spec.name / "metrics.csv") == strip(straight / "runs" / spec.name / "metrics.csv")
