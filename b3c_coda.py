@@ -405,6 +405,15 @@ def make_learner(args: Args, n_agents, obs_dim, act_dim, state_dim, device, buff
     return learner, {"alpha": alpha, "alpha_source": source, "clip_m": clip_m, "critic_clip": critic_clip}
 
 
+OFFICIAL_MIXER_INPUT = "agent 0's z-scored concat(state, one_hot(0))"
+
+
+def official_mixer_input(obs: np.ndarray) -> np.ndarray:
+    """What official FACMAC+B3C's mixer sees in OMIGA's observation convention: agent 0's z-scored
+    concat(state, one_hot(0)), (R, S + N), in place of the raw state."""
+    return np.ascontiguousarray(obs[:, 0])
+
+
 def train(args: Args):
     """Load the dataset, train, evaluate every --eval-every iterations, and keep the run's record in runs/<run>/.
     Each evaluation writes, in this order, its metrics.csv row, model.pt and checkpoint.pt: a run killed
@@ -430,6 +439,9 @@ def train(args: Args):
     except (ValueError, FileNotFoundError) as error:
         raise SystemExit(f"error: {error}") from None
     obs_transform, obs_dim = dataset.info.get("obs_transform"), dataset.obs.shape[-1]  # OMIGA's convention differs
+    if obs_transform == "omiga":  # as the official code: the mixer sees the agents' z-scored vectors, not the state
+        dataset.state = official_mixer_input(dataset.obs)
+        state_dim = dataset.state.shape[-1]
     dataset_card = data.card(dataset) | {"task": args.task, "dataset": args.dataset, "fingerprint": data.fingerprint(dataset)}
     if checkpoint is not None and checkpoint["dataset"] != dataset_card:
         raise SystemExit(f"--resume {run_dir}: the dataset differs from the one the run trained on (a rebuild on "
@@ -440,6 +452,7 @@ def train(args: Args):
           f"return mean {buffer.return_mean:.1f}, max {buffer.return_max:.1f}")
     learner, in_effect = make_learner(args, N, obs_dim, act_dim, state_dim, device, buffer)
     in_effect |= {"eval_episodes": episodes, "obs_transform": obs_transform,
+                  "mixer_input": "the state" if obs_transform is None else OFFICIAL_MIXER_INPUT,
                   "time_limits_terminal": args.time_limits_terminal}
 
     header = ["iteration", "seconds", *learner.metrics, "eval_return_mean", "eval_return_std", "normalized_score",

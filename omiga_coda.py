@@ -386,6 +386,15 @@ def make_learner(args: Args, n_agents, obs_dim, act_dim, state_dim, device, buff
     return learner, {"alpha": args.alpha, "action_eps": args.action_eps}
 
 
+OFFICIAL_MIXER_INPUT = "every agent's z-scored concat(state, one_hot(i)), side by side"
+
+
+def official_mixer_input(obs: np.ndarray) -> np.ndarray:
+    """What official OMIGA's mixer sees in its observation convention: every agent's z-scored
+    concat(state, one_hot(i)) side by side, (R, N (S + N)), in place of the raw state."""
+    return obs.reshape(len(obs), -1)
+
+
 def train(args: Args):
     """Load the dataset, train, evaluate every --eval-every iterations, and keep the run's record in runs/<run>/.
     Each evaluation writes, in this order, its metrics.csv row, model.pt and checkpoint.pt: a run killed
@@ -411,6 +420,9 @@ def train(args: Args):
     except (ValueError, FileNotFoundError) as error:
         raise SystemExit(f"error: {error}") from None
     obs_transform, obs_dim = dataset.info.get("obs_transform"), dataset.obs.shape[-1]  # OMIGA's convention differs
+    if obs_transform == "omiga":  # as the official code: the mixer sees the agents' z-scored vectors, not the state
+        dataset.state = official_mixer_input(dataset.obs)
+        state_dim = dataset.state.shape[-1]
     dataset_card = data.card(dataset) | {"task": args.task, "dataset": args.dataset, "fingerprint": data.fingerprint(dataset)}
     if checkpoint is not None and checkpoint["dataset"] != dataset_card:
         raise SystemExit(f"--resume {run_dir}: the dataset differs from the one the run trained on (a rebuild on "
@@ -421,6 +433,7 @@ def train(args: Args):
           f"return mean {buffer.return_mean:.1f}, max {buffer.return_max:.1f}")
     learner, in_effect = make_learner(args, N, obs_dim, act_dim, state_dim, device, buffer)
     in_effect |= {"eval_episodes": episodes, "obs_transform": obs_transform,
+                  "mixer_input": "the state" if obs_transform is None else OFFICIAL_MIXER_INPUT,
                   "time_limits_terminal": args.time_limits_terminal}
 
     header = ["iteration", "seconds", *learner.metrics, "eval_return_mean", "eval_return_std", "normalized_score",

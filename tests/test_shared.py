@@ -3,6 +3,7 @@ diverging run stops with one message, and published OMIGA files train. (test_rec
 anywhere and resumed gives the same record as one that was never stopped.)"""
 
 import inspect
+import json
 import os
 import subprocess
 import sys
@@ -72,7 +73,14 @@ def test_trains_on_a_published_omiga_file(tmp_path, script):
                  "--eval-every", "20", "--eval-episodes", "1", "--hidden", "32", "--run-name", "p", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert "eval return" in result.stdout
-    assert torch.load(tmp_path / "runs" / "p" / "model.pt", weights_only=False)["obs_transform"] == "omiga"
+    assert torch.load(tmp_path / "runs" / "p" / "model.pt", weights_only=True)["obs_transform"] == "omiga"
+    # the mixer sees what the official code's sees: agent 0's vector (B3C) or all six side by side (OMIGA), 23 each
+    learner = torch.load(tmp_path / "runs" / "p" / "checkpoint.pt", weights_only=True)["learner"]
+    mixer_in = learner["critic"]["hyper_b1.weight"].shape[1] if script == "b3c_coda.py" else \
+        learner["mixer"]["body.0.weight"].shape[1]
+    assert mixer_in == (23 if script == "b3c_coda.py" else 6 * 23)
+    in_effect = json.load(open(tmp_path / "runs" / "p" / "run.json"))["in_effect"]
+    assert in_effect["mixer_input"].startswith("agent 0's" if script == "b3c_coda.py" else "every agent's")
 
 
 def received(actor, obs, messages, seed=0):
