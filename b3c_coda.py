@@ -424,6 +424,7 @@ def train(args: Args):
     checkpoint_path, metrics_path = os.path.join(run_dir, "checkpoint.pt"), os.path.join(run_dir, "metrics.csv")
     checkpoint = open_checkpoint(checkpoint_path, args)
     if checkpoint is not None and checkpoint["iteration"] >= args.iterations:
+        finish_run_record(run_dir, checkpoint["seconds"])  # in case the run was stopped just before it did
         print(f"{run_dir} is finished: its checkpoint is at iteration {checkpoint['iteration']:,}")
         return
     device = choose_device(args.device)
@@ -442,7 +443,8 @@ def train(args: Args):
     if obs_transform == "omiga":  # as the official code: the mixer sees the agents' z-scored vectors, not the state
         dataset.state = official_mixer_input(dataset.obs)
         state_dim = dataset.state.shape[-1]
-    dataset_card = data.card(dataset) | {"task": args.task, "dataset": args.dataset, "fingerprint": data.fingerprint(dataset)}
+    dataset_card = data.card(dataset) | {"task": args.task, "dataset": args.dataset,
+                                         "fingerprint": data.fingerprint(dataset)}
     if checkpoint is not None and checkpoint["dataset"] != dataset_card:
         raise SystemExit(f"--resume {run_dir}: the dataset differs from the one the run trained on (a rebuild on "
                          f"another CPU?): {checkpoint['dataset']} against {dataset_card}")
@@ -468,7 +470,7 @@ def train(args: Args):
     write_text_atomic(os.path.join(run_dir, "args.md"), "| argument | value |\n|---|---|\n" +
                       "".join(f"| {k} | {v} |\n" for k, v in asdict(args).items()))
     write_text_atomic(os.path.join(run_dir, "dataset.json"), json.dumps(dataset_card, indent=1))
-    record = start_run_record(os.path.join(run_dir, "run.json"), args, in_effect, dataset_card, start_iteration)
+    start_run_record(os.path.join(run_dir, "run.json"), args, in_effect, dataset_card, start_iteration)
 
     start_time, window_start, window, totals = time.time() - seconds_before, time.time(), 0, {}
     checkpoint_iteration = start_iteration
@@ -483,8 +485,8 @@ def train(args: Args):
         means = {k: (v / window).item() for k, v in totals.items()}
         stop_if_diverged(means, learner.networks, iteration, checkpoint_path, checkpoint_iteration)
         speed = window / (time.time() - window_start)
-        print(f"iteration {iteration:>8,}  " + "  ".join(f"{k} {v:.4g}" for k, v in means.items()) + f"  {speed:.1f} it/s",
-              flush=True)
+        losses = "  ".join(f"{k} {v:.4g}" for k, v in means.items())
+        print(f"iteration {iteration:>8,}  {losses}  {speed:.1f} it/s", flush=True)
         evaluation = ["", "", ""]
         if evaluating:
             mean, std = evaluate(learner.actor, args.task, episodes, args.seed, device, obs_transform, args.bf16)
@@ -504,7 +506,7 @@ def train(args: Args):
                          "seconds": time.time() - start_time}, checkpoint_path)
             checkpoint_iteration = iteration
         totals, window, window_start = {}, 0, time.time()
-    finish_run_record(os.path.join(run_dir, "run.json"), record, rows, time.time() - start_time)
+    finish_run_record(run_dir, time.time() - start_time)
 
 
 def evaluate_saved_model(args: Args):
@@ -648,7 +650,7 @@ def machine_and_code() -> dict:
             "threads": torch.get_num_threads()}
 
 
-def start_run_record(path: str, args, in_effect: dict, dataset_card: dict, start_iteration: int) -> dict:
+def start_run_record(path: str, args, in_effect: dict, dataset_card: dict, start_iteration: int):
     """run.json: every argument, what was in effect, the dataset, and for every start (the first and each
     resume) the machine and the code; "finished" once the last evaluation is written."""
     record = {"script": SCRIPT, "args": asdict(args), "in_effect": in_effect, "dataset": dataset_card, "starts": [],
@@ -659,16 +661,18 @@ def start_run_record(path: str, args, in_effect: dict, dataset_card: dict, start
     record["starts"].append({"iteration": start_iteration, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                              **machine_and_code()})
     write_text_atomic(path, json.dumps(record, indent=1))
-    return record
 
 
-def finish_run_record(path: str, record: dict, rows: list[list], seconds: float):
-    header, evaluations = rows[0], [row for row in rows[1:] if row[rows[0].index("eval_return_mean")] != ""]
-    final = dict(zip(header, evaluations[-1]))
+def finish_run_record(run_dir: str, seconds: float):
+    """Mark run.json finished, with the final evaluation of metrics.csv."""
+    with open(os.path.join(run_dir, "run.json")) as f:
+        record = json.load(f)
+    with open(os.path.join(run_dir, "metrics.csv"), newline="") as f:
+        final = [row for row in csv.DictReader(f) if row["eval_return_mean"]][-1]
     record |= {"finished": True, "iterations": int(final["iteration"]), "seconds": round(seconds, 1),
                "final_evaluation": {k: float(final[k]) for k in ("eval_return_mean", "eval_return_std",
                                                                    "normalized_score")}}
-    write_text_atomic(path, json.dumps(record, indent=1))
+    write_text_atomic(os.path.join(run_dir, "run.json"), json.dumps(record, indent=1))
 
 
 def write_text_atomic(path: str, text: str):
@@ -740,7 +744,8 @@ def benchmark(args, iterations=300):
     device = choose_device(args.device)
     torch.manual_seed(args.seed)
     env = envs.make(args.task, 1)
-    buffer = data.ReplayBuffer(data.random_dataset(args.task, episodes=100, episode_length=1000, seed=args.seed), device)
+    dataset = data.random_dataset(args.task, episodes=100, episode_length=1000, seed=args.seed)
+    buffer = data.ReplayBuffer(dataset, device)
     learner, _ = make_learner(args, env.n_agents, env.obs_dim, env.act_dim, env.state_dim, device, buffer)
     for _ in range(30):  # warm-up
         learner.update(buffer.sample(args.batch_size))

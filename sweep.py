@@ -47,7 +47,8 @@ class Spec:
 
     @property
     def name(self) -> str:
-        name = f"{self.algorithm}{'_coda' if self.comm else ''}__{self.task}__{os.path.basename(self.dataset)}__{self.seed}"
+        variant = f"{self.algorithm}{'_coda' if self.comm else ''}"
+        name = f"{variant}__{self.task}__{os.path.basename(self.dataset)}__{self.seed}"
         if self.alpha is not None:
             name += f"__alpha{self.alpha}"
         if self.obs_convention != "raw":

@@ -3,6 +3,7 @@ arguments, bad arguments and files that are not what they claim to be. Both trai
 (test_shared.py keeps the copies equal), so most checks run on b3c_coda.py and a few on omiga_coda.py."""
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -59,6 +60,7 @@ def test_a_kill_after_any_write_then_resume_gives_the_uninterrupted_record(tiny_
         run_dir = tmp_path / "runs" / name
         assert losses_and_evaluations(run_dir / "metrics.csv") == straight, name
         assert torch.load(run_dir / "checkpoint.pt", weights_only=True)["iteration"] == 40
+        assert json.load(open(run_dir / "run.json"))["finished"]  # also where the kill came before it was marked
         assert len(results.read_metrics(str(run_dir / "metrics.csv"), 40, 20)) == 2
     for (file, count), (_, out, _) in zip(kill_points, resumed):
         assert ("is finished: its checkpoint is at iteration 40" in out) == ((file, count) == ("checkpoint.pt", 2))
