@@ -239,9 +239,10 @@ def protocol() -> str:
 - **Dataset rebuilds:** a dataset is rolled out on the machine that trains on it. The rollout is
   bit-identical on one machine, not across CPUs with other vector instructions (a rounding difference
   in the policy's forward pass grows through the dynamics), so runs made on two machines can see two
-  samples of the same behaviour policies. Each run records its dataset (`run.json`: statistics and, for
-  runs from this protocol on, a hash of its rows) and the CPU it ran on, and is normalised by its own
-  dataset's mean; a row whose runs saw different rollouts lists each one.
+  samples of the same behaviour policies. Each run's `run.json` records its dataset's statistics, a hash
+  of its rows and the CPU where they were recorded (runs whose `run.json` was rebuilt from `args.md`
+  and `dataset.json` have neither), and every run is normalised by its own dataset's mean; a row whose
+  runs saw different rollouts lists each one.
 - **Statistics:** each cell is the mean +- the sample standard deviation (ddof 1) over seeds, with the
   number of seeds in brackets; one seed has no std. Aggregates over cases are rliable's (Agarwal et al.
   2021): the interquartile mean (IQM) and mean of normalised scores and the probability of improvement
