@@ -13,7 +13,7 @@ team reward, and the end of the episode as two facts, terminated and truncated (
 terminal). Published files are read as their official loaders read them (load_hdf5): in OMIGA's, a row
 with d = 1 is an episode's final row; in B3C's, every row with a next row is a transition.
 
-Qualities (SPEC 2): e, m, mr, m1, m2 are rolled out of the shipped behaviour policies
+Qualities (the paper's section 4.1): e, m, mr, m1, m2 are rolled out of the shipped behaviour policies
 (policies/<task>/<quality>.pt; mr from the series policies/<task>/mr/*.pt); me (OMIGA) is e and m
 whole; e-m1, e-m2, m1-m2, e-m (B3C) take the first half of each part's episodes.
 """
@@ -239,7 +239,7 @@ def policy_paths(task: str, quality: str) -> list[str]:
     if not paths:
         shipped = sorted(os.path.basename(p) for p in glob.glob(os.path.join(folder, "*")))
         raise FileNotFoundError(f"no behaviour policy for {task!r} quality {quality!r} in {folder} "
-                                f"(found: {shipped or 'nothing'}); train one with mappo.py (see README)")
+                                f"(found: {shipped or 'nothing'}); train one with mappo.py (docs/behaviour_policies.md)")
     return paths
 
 

@@ -4,7 +4,7 @@
     obs, state = env.reset()                    # (E, N, obs_dim), (E, state_dim), float32
     obs, state, reward, terminated, truncated, info = env.step(actions)  # actions (E, N, act_dim) in [-1, 1]
 
-Task names (SPEC section 1):
+Task names (the paper's section 4.1):
     <robot>          fully observable: every agent sees the whole state (hop, ant, hc, sw)
     <robot>-k<K>     partially observable: every agent sees its K-hop joint neighbourhood (hc-k0, hc-k1, sw-k0, ...)
     pp-<radius>      continuous predator-prey, entities beyond the view radius are hidden (pp-0.5)

@@ -10,7 +10,7 @@ agents never communicate, like the online algorithms that made the paper's datas
 Every evaluation writes a policy snapshot (runs/<run>/policies/step_<N>.pt: actor, observation
 normaliser, evaluated return) and an atomic training checkpoint (runs/<run>/checkpoint.pt) that
 --resume continues from. The environments restart fresh episodes on resume.
-Why PPO: the environment steps dominate on a CPU (see the README table), and on-policy updates over
+Why PPO: the environment steps dominate on a CPU (docs/envs.md measures them), and on-policy updates over
 many parallel environments need one batched network call per step for all of them.
 """
 

@@ -645,22 +645,22 @@ def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlati
                             if correlation else "-")
     lines = [
         "| the paper's claim | our evidence | cases x seeds | verdict |", "|---|---|---|---|",
-        f"| B3C+CODA or OMIGA+CODA beats both baselines in 31 of the 33 cases (Table 1) | the better CODA variant "
+        f"| B3C+CODA or OMIGA+CODA beats both baselines in 31 of the 33 cases (Sec. 4.2, Table 1) | the better CODA variant "
         f"beats the better baseline (mean over seeds) in {best} of the {len(four)} cases with all four | "
         f"{len(four)} of 33 | {verdict_1} |",
-        f"| OMIGA+CODA improves on OMIGA in 6 of the 12 fully observable cases and falls behind in 2 (Sec. 4.3.2) | "
+        f"| OMIGA+CODA improves on OMIGA in 6 of the 12 fully observable cases and falls behind in 2 (Sec. 4.2) | "
         f"ahead in {ahead}, behind in {behind} of {len(full)} cases (mean over seeds) | {len(full)} x "
         f"{'/'.join(map(str, seeds_2)) or 0} | {verdict_2} |",
-        improvement_row("Under partial observability communication improves B3C (Sec. 4.3.1)", ("partial", "b3c"), 21,
+        improvement_row("Under partial observability communication improves B3C (Sec. 4.2, 4.3.1, Fig. 4)", ("partial", "b3c"), 21,
                         True),
-        improvement_row("With full observability B3C gains little from communication (Sec. 4.3.2)", ("full", "b3c"), 12,
+        improvement_row("With full observability B3C gains little from communication (Sec. 4.2, 4.3.1)", ("full", "b3c"), 12,
                         False),
-        improvement_row("Under partial observability OMIGA gains little from communication (Sec. 4.3.1)",
+        improvement_row("Under partial observability OMIGA gains little from communication (Sec. 4.2)",
                         ("partial", "omiga"), 21, False),
-        f"| B3C falls at a high alpha while B3C+CODA stays robust, best at alpha 8 (Fig. 3) | "
+        f"| B3C falls at a high alpha while B3C+CODA stays robust, best at alpha 8 (Sec. 4.3.2, Fig. 3) | "
         f"{'; '.join(alpha_lines) or '-'} | {len(sweep)} x {'/'.join(map(str, seeds_alpha)) or 0} | "
         f"open: one seed per alpha, no seed-level claim (compare the gaps with the three-seed cases' spread) |",
-        f"| The communication gain grows with the CV of the dataset's returns (Fig. 5) | {correlation_evidence} | "
+        f"| The communication gain grows with the CV of the dataset's returns (Sec. 4.3.3, Fig. 5) | {correlation_evidence} | "
         f"{correlation['cases'] if correlation else 0} of 18 datasets | "
         f"{interval_verdict(correlation, 0.0, correlation['cases'] if correlation else 0, 18, True)} |",
     ]

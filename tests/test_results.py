@@ -81,7 +81,7 @@ def test_report_tables_and_aggregates(study):
     assert "| tier2 | 6/24 | B3C hc-k1 e | B3C hc e (0/6), " in text
     assert "| B3C | hc-k1 m2 | alpha8.0 |" in text
     claims = text.split("## The paper's claims")[1].split("## Protocol")[0]
-    assert "| Under partial observability communication improves B3C (Sec. 4.3.1) | P(X+CODA > X) = 1.000 " \
+    assert "| Under partial observability communication improves B3C (Sec. 4.2, 4.3.1, Fig. 4) | P(X+CODA > X) = 1.000 " \
            "[1.000, 1.000]; X+CODA wins 6 of 6 same-seed pairs | 2 x 3 | open: 2 of 21 cases run; so far " \
            "reproduced (a clear gain) |" in claims
     assert f"| B3C | hc-k1 e-m2 | {(3300 + 1) / 3:.1f} +- 0.3 (3) | {mean:.1f} +- {std:.1f} (3) | 1102.8 / 3320.6 |" in readme
