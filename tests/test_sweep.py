@@ -40,30 +40,30 @@ def test_the_study_suites_cover_the_cases_the_paper_claims_about():
     assert "1000000" in long[0].command(100_000, 10_000) and "50000" in long[0].command(100_000, 10_000)
 
 
-def sweep_args(tmp_path, dataset, **kw):
-    return sweep.Args(algorithms=("b3c",), tasks=("hc-k1",), datasets=(dataset,), seeds=(0,), iterations=40,
+def sweep_args(tmp_path, dataset, task="hc-k1", **kw):
+    return sweep.Args(algorithms=("b3c",), tasks=(task,), datasets=(dataset,), seeds=(0,), iterations=40,
                       eval_every=20, eval_episodes=2, workers=2, results_dir=str(tmp_path / "results"), workdir=str(tmp_path), **kw)
 
 
-def test_local_sweep_collects_skips_and_resumes(tiny_hck1, tmp_path, capsys):
+def test_local_sweep_collects_skips_and_resumes(tiny_pp, tmp_path, capsys):
     # an unfinished run with a checkpoint at 20 iterations: the sweep resumes it
-    spec = sweep.Spec("b3c", False, "hc-k1", tiny_hck1, 0)
+    spec = sweep.Spec("b3c", False, "pp-0.5", tiny_pp, 0)
     subprocess.run(spec.command(20, 20, eval_episodes=2), cwd=tmp_path, check=True, capture_output=True)
-    assert sweep.main(sweep_args(tmp_path, tiny_hck1)) == 0
+    assert sweep.main(sweep_args(tmp_path, tiny_pp, task="pp-0.5")) == 0
     out = capsys.readouterr().out
-    assert "0/2 runs done" in out and "b3c_coda__hc-k1__hc-k1-tiny.npz__0: score" in out and "[2/2" in out
+    assert "0/2 runs done" in out and "b3c_coda__pp-0.5__pp-tiny.npz__0: score" in out and "[2/2" in out
     assert "resumed" in open(tmp_path / "logs" / f"{spec.name}.log").read()
-    for name in ("b3c_coda__hc-k1__hc-k1-tiny.npz__0", "b3c__hc-k1__hc-k1-tiny.npz__0"):
+    for name in ("b3c_coda__pp-0.5__pp-tiny.npz__0", "b3c__pp-0.5__pp-tiny.npz__0"):
         folder = tmp_path / "results" / name
         assert sorted(os.listdir(folder)) == sorted(["args.md", "dataset.json", "metrics.csv", "run.json"] +
                                                     (["actor.pt", "messages.json"] if "coda" in name else []))
-    coda = tmp_path / "results" / "b3c_coda__hc-k1__hc-k1-tiny.npz__0"
+    coda = tmp_path / "results" / "b3c_coda__pp-0.5__pp-tiny.npz__0"
     messages = json.load(open(coda / "messages.json"))
     assert set(messages) == {"actor", "episodes", *sweep.ABLATIONS} and messages["episodes"] == 2
     assert json.load(open(coda / "run.json"))["finished"]
     actor = torch.load(coda / "actor.pt", weights_only=True)["actor"]
     assert all(v.dtype == torch.float16 for v in actor.values() if v.is_floating_point())
-    assert sweep.main(sweep_args(tmp_path, tiny_hck1)) == 0  # everything done: nothing runs again
+    assert sweep.main(sweep_args(tmp_path, tiny_pp, task="pp-0.5")) == 0  # everything done: nothing runs again
     assert "2/2 runs done; 0 to run" in capsys.readouterr().out
 
 
