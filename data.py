@@ -275,6 +275,11 @@ def _exclusive(lock_path: str):
         yield
 
 
+def unknown_dataset(dataset: str) -> ValueError:
+    return ValueError(f"unknown dataset {dataset!r}: use a quality {QUALITIES}, a mixture {tuple(MIXTURES)}, "
+                      f"or a path to a .npz or .hdf5 file")
+
+
 def check(task: str, dataset: str):
     """Whether `load(task, dataset)` can start, without building anything: the task is known, a file exists,
     and a dataset name has every behaviour policy it is rolled out of. Raises ValueError with one line."""
@@ -284,8 +289,7 @@ def check(task: str, dataset: str):
             raise ValueError(f"--dataset {dataset}: no such file")
         return
     if dataset not in MIXTURES and dataset not in QUALITIES:
-        raise ValueError(f"unknown dataset {dataset!r}: use a quality {QUALITIES}, a mixture {tuple(MIXTURES)}, "
-                         f"or a path to a .npz or .hdf5 file")
+        raise unknown_dataset(dataset)
     for quality in MIXTURES[dataset][0] if dataset in MIXTURES else (dataset,):
         try:
             policy_paths(task, quality)
@@ -320,8 +324,7 @@ def load(task: str, dataset: str, episodes: int | None = None, seed: int = 0) ->
         return concatenate(parts, {"task": task, "mixture": dataset, "fraction": fraction})
     if dataset in QUALITIES:
         return build(task, dataset, episodes, seed)
-    raise ValueError(f"unknown dataset {dataset!r}: use a quality {QUALITIES}, a mixture {tuple(MIXTURES)}, "
-                     f"or a path to a .npz or .hdf5 file")
+    raise unknown_dataset(dataset)
 
 
 def _check_dims(dataset: Dataset, task: str, source: str):

@@ -413,7 +413,7 @@ def train(args: Args):
     np.random.seed(args.seed)
     env_sizes = envs.make(args.task, 1)
     N, act_dim, state_dim = env_sizes.n_agents, env_sizes.act_dim, env_sizes.state_dim
-    episodes = args.eval_episodes or (100 if args.task.startswith("pp-") else 32)
+    episodes = evaluation_episodes(args.eval_episodes, args.task)
     try:
         dataset = data.load(args.task, args.dataset, args.dataset_episodes)
         if args.obs_convention == "omiga":
@@ -495,11 +495,8 @@ def evaluate_saved_model(args: Args):
     device = choose_device(args.device)
     actor, saved = load_model(args.eval_only, device)
     task = saved["args"]["task"]
-    episodes = args.eval_episodes or (100 if task.startswith("pp-") else 32)
-    if args.messages != "own" and actor.comm is None:
-        raise SystemExit(f"--messages {args.messages}: {args.eval_only} does not communicate (it was trained with "
-                         f"--no-comm); use --messages own")
-    try:
+    episodes = evaluation_episodes(args.eval_episodes, task)
+    try:  # an actor trained with --no-comm has no messages to replace
         mean, std = evaluate(actor, task, episodes, args.seed, device, saved["obs_transform"], args.bf16, args.messages)
     except ValueError as error:
         raise SystemExit(f"error: {error}") from None
@@ -546,6 +543,11 @@ def common_argument_problems(args) -> list[str]:
     except ValueError as error:
         problems.append(str(error))
     return problems
+
+
+def evaluation_episodes(requested: int, task: str) -> int:
+    """--eval-episodes, where 0 means the task's default: 32 for MaMuJoCo, 100 for predator-prey."""
+    return requested or (100 if task.startswith("pp-") else 32)
 
 
 def hold_run_lock(run_dir: str):

@@ -217,16 +217,21 @@ def collect(spec: Spec, workdir: str, results_dir: str, eval_episodes: int = 0):
 PARKED = ("checkpoint.pt", "metrics.csv", "run.json", "args.md", "dataset.json", "model.pt")
 
 
+def copy_present(source: str, target: str):
+    """Copy the files of PARKED that source holds to target, in PARKED's order."""
+    os.makedirs(target, exist_ok=True)
+    for name in PARKED:
+        if os.path.exists(os.path.join(source, name)):
+            copy_atomic(os.path.join(source, name), os.path.join(target, name))
+
+
 def park(spec: Spec, workdir: str, results_dir: str) -> bool:
     """Copy an unfinished run's checkpoint and record to results/<run>/in_progress/, so that a sweep on another
     machine, or after runs/ is gone, resumes it instead of starting again. False if it has no checkpoint."""
     run_dir, parked = os.path.join(workdir, "runs", spec.name), os.path.join(results_dir, spec.name, "in_progress")
     if not os.path.exists(os.path.join(run_dir, "checkpoint.pt")):
         return False
-    os.makedirs(parked, exist_ok=True)
-    for name in PARKED:
-        if os.path.exists(os.path.join(run_dir, name)):
-            copy_atomic(os.path.join(run_dir, name), os.path.join(parked, name))
+    copy_present(run_dir, parked)
     return True
 
 
@@ -234,10 +239,7 @@ def unpark(spec: Spec, workdir: str, results_dir: str):
     """A parked run whose runs/ folder holds no checkpoint goes back there, to be resumed."""
     run_dir, parked = os.path.join(workdir, "runs", spec.name), os.path.join(results_dir, spec.name, "in_progress")
     if os.path.exists(os.path.join(parked, "checkpoint.pt")) and not os.path.exists(os.path.join(run_dir, "checkpoint.pt")):
-        os.makedirs(run_dir, exist_ok=True)
-        for name in PARKED:
-            if os.path.exists(os.path.join(parked, name)):
-                copy_atomic(os.path.join(parked, name), os.path.join(run_dir, name))
+        copy_present(parked, run_dir)
 
 
 def status(spec: Spec, workdir: str, results_dir: str, iterations: int) -> str:

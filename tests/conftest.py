@@ -46,22 +46,24 @@ def cached(policy_dir, tmp_path, monkeypatch):
     return tmp_path / "cache"
 
 
+def saved_rollout(policy_dir, tmp_path_factory, task, episodes, name):
+    """A dataset rolled out of the small e policy of `task` and saved as .npz, as data.save writes it."""
+    dataset = data.rollout(task, [os.path.join(policy_dir, task, "e.pt")], episodes=episodes, seed=0, progress=False)
+    path = str(tmp_path_factory.mktemp("datasets") / name)
+    data.save(dataset, path)
+    return path
+
+
 @pytest.fixture(scope="session")
 def tiny_hck1(policy_dir, tmp_path_factory):
     """A 4-episode hc-k1 dataset (4000 transitions) saved as .npz."""
-    dataset = data.rollout("hc-k1", [os.path.join(policy_dir, "hc-k1", "e.pt")], episodes=4, seed=0, progress=False)
-    path = str(tmp_path_factory.mktemp("datasets") / "hc-k1-tiny.npz")
-    data.save(dataset, path)
-    return path
+    return saved_rollout(policy_dir, tmp_path_factory, "hc-k1", 4, "hc-k1-tiny.npz")
 
 
 @pytest.fixture(scope="session")
 def tiny_pp(policy_dir, tmp_path_factory):
     """A 40-episode predator-prey dataset (2000 transitions): 50-step episodes make evaluation cheap."""
-    dataset = data.rollout("pp-0.5", [os.path.join(policy_dir, "pp-0.5", "e.pt")], episodes=40, seed=0, progress=False)
-    path = str(tmp_path_factory.mktemp("datasets") / "pp-tiny.npz")
-    data.save(dataset, path)
-    return path
+    return saved_rollout(policy_dir, tmp_path_factory, "pp-0.5", 40, "pp-tiny.npz")
 
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
