@@ -101,7 +101,7 @@ class Args:
     eval_episodes: int = 0
     """evaluation episodes run in parallel (0: 32 for MaMuJoCo, 100 for predator-prey)"""
     log_every: int = 1000
-    """iterations between progress lines and metric rows"""
+    """iterations between progress lines, metric rows and checkpoints"""
     dataset_episodes: int | None = None
     """episodes per base quality when the dataset is built (default: data.default_episodes)"""
     obs_convention: Literal["raw", "omiga"] = "raw"
@@ -397,8 +397,8 @@ def official_mixer_input(obs: np.ndarray) -> np.ndarray:
 
 def train(args: Args):
     """Load the dataset, train, evaluate every --eval-every iterations, and keep the run's record in runs/<run>/.
-    Each evaluation writes, in this order, its metrics.csv row, model.pt and checkpoint.pt: a run killed
-    between two writes resumes from the previous checkpoint and rewrites the same rows."""
+    Each logged row writes, in this order, metrics.csv, model.pt (at evaluations) and checkpoint.pt: a run
+    killed between two writes resumes from the previous checkpoint and rewrites the same rows."""
     run_dir = os.path.join("runs", args.run_name or f"{RUN_PREFIX}{'_coda' if args.comm else ''}__{args.task}__"
                                                      f"{os.path.basename(args.dataset)}__{args.seed}")
     lock = hold_run_lock(run_dir)  # noqa: F841 (held until this process ends)
@@ -477,15 +477,14 @@ def train(args: Args):
         rows.append([iteration, round(time.time() - start_time, 1), *(means[k] for k in learner.metrics), *evaluation,
                      round(speed, 1)])
         write_rows_atomic(metrics_path, rows)
-        if evaluating:
-            if args.save_model:
-                save_model(os.path.join(run_dir, "model.pt"), learner.actor, args, N, obs_dim, act_dim, obs_transform,
-                           buffer.return_mean, iteration)
-            save_atomic({"script": SCRIPT, "args": asdict(args), "dataset": dataset_card,
-                         "learner": learner.state_dict(), "sampler_rng": buffer.generator.get_state(),
-                         "torch_rng": torch.get_rng_state(), "iteration": iteration,
-                         "seconds": time.time() - start_time}, checkpoint_path)
-            checkpoint_iteration = iteration
+        if evaluating and args.save_model:
+            save_model(os.path.join(run_dir, "model.pt"), learner.actor, args, N, obs_dim, act_dim, obs_transform,
+                       buffer.return_mean, iteration)
+        save_atomic({"script": SCRIPT, "args": asdict(args), "dataset": dataset_card,
+                     "learner": learner.state_dict(), "sampler_rng": buffer.generator.get_state(),
+                     "torch_rng": torch.get_rng_state(), "iteration": iteration,
+                     "seconds": time.time() - start_time}, checkpoint_path)  # a stop loses at most --log-every
+        checkpoint_iteration = iteration
         totals, window, window_start = {}, 0, time.time()
     finish_run_record(run_dir, time.time() - start_time)
 

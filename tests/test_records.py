@@ -37,10 +37,10 @@ def tiny(dataset, *extra):
             "--eval-episodes", "1", "--hidden", "32", "--threads", "1", *extra]
 
 
-# (file, its n-th write): each write of the evaluation at iteration 20 (rows at 10 and 20, then model, then
-# checkpoint) and of the final one at 40, the run then one write short of finished
-KILL_POINTS = [("metrics.csv", 2), ("model.pt", 1), ("checkpoint.pt", 1), ("metrics.csv", 4), ("model.pt", 2),
-               ("checkpoint.pt", 2)]
+# (file, its n-th write): each row writes metrics.csv and checkpoint.pt, an evaluation model.pt between them;
+# each write of the evaluation at iteration 20 and of the final one at 40, the run then one write short of finished
+KILL_POINTS = [("metrics.csv", 2), ("model.pt", 1), ("checkpoint.pt", 2), ("metrics.csv", 4), ("model.pt", 2),
+               ("checkpoint.pt", 4)]
 
 
 @pytest.mark.parametrize("script, kill_points", [("b3c_coda.py", KILL_POINTS),
@@ -63,7 +63,7 @@ def test_a_kill_after_any_write_then_resume_gives_the_uninterrupted_record(tiny_
         assert json.load(open(run_dir / "run.json"))["finished"]  # also where the kill came before it was marked
         assert len(results.read_metrics(str(run_dir / "metrics.csv"), 40, 20)) == 2
     for (file, count), (_, out, _) in zip(kill_points, resumed):
-        assert ("is finished: its checkpoint is at iteration 40" in out) == ((file, count) == ("checkpoint.pt", 2))
+        assert ("is finished: its checkpoint is at iteration 40" in out) == ((file, count) == ("checkpoint.pt", 4))
 
 
 def train(*args, cwd, script="b3c_coda.py", **kw):
