@@ -48,8 +48,6 @@ class Args:
     """seed of the network initialisation, the batch sampling and the evaluation environments"""
     device: str = "auto"
     """cpu, cuda, or auto (cuda when available)"""
-    bf16: bool = False
-    """run the networks under bfloat16 autocast (weights, optimiser and losses stay float32)"""
     threads: int = 0
     """torch CPU threads (0: torch's default, one per core)"""
     run_name: str = ""
@@ -146,9 +144,10 @@ class Communication(nn.Module):
     def forward(self, encoding: torch.Tensor) -> torch.Tensor:  # (B, N, encoding_dim) -> (B, N, d_k)
         c = self.message(encoding)  # (B, N, d_k) every agent's message
         B, N, d_k = c.shape
-        q, k, v = self.query_key_value(c).view(B, N, 3, self.heads, d_k // self.heads).permute(2, 0, 3, 1, 4)  # (B, H, N, d_k/H)
-        received = F.scaled_dot_product_attention(q, k, v)  # Eq. 5: softmax(Q K^T / sqrt(d_k)) V over the agents
-        return self.norm(c + received.transpose(1, 2).reshape(B, N, d_k))  # residual connection and layer norm
+        q_k_v = self.query_key_value(c).view(B, N, 3, self.heads, d_k // self.heads)
+        q, k, v = q_k_v.permute(2, 0, 3, 1, 4)  # each (B, heads, N, d_k / heads)
+        attended = F.scaled_dot_product_attention(q, k, v)  # Eq. 5: softmax(Q K^T / sqrt(d_k)) V, over all N agents
+        return self.norm(c + attended.transpose(1, 2).reshape(B, N, d_k))  # residual connection and layer norm
 
 
 class Actor(nn.Module):
@@ -160,12 +159,12 @@ class Actor(nn.Module):
         self.register_buffer("agent_ids", torch.eye(n_agents))
         self.encoder = nn.Sequential(nn.Linear(obs_dim + n_agents, hidden), nn.ReLU())  # f
         self.comm = Communication(hidden, message_dim, heads) if comm else None
-        self.trunk = nn.Linear(hidden + (message_dim if comm else 0), hidden)  # one layer on [e^i, attention output]
+        self.policy_layer = nn.Linear(hidden + (message_dim if comm else 0), hidden)  # on [e^i, attention output]
         self.mean_log_std = nn.Linear(hidden, 2 * act_dim)  # the mean and log-std heads side by side
 
     def forward(self, obs):  # (B, N, obs_dim) -> mean, log_std of the pre-tanh Gaussian, (B, N, act_dim)
         e = self.encoder(torch.cat([obs, self.agent_ids.expand(obs.shape[0], -1, -1)], -1))  # (B, N, hidden)
-        h = self.trunk(torch.cat([e, self.comm(e)], -1) if self.comm is not None else e)  # pi^i(a^i | o^i, m)
+        h = self.policy_layer(torch.cat([e, self.comm(e)], -1) if self.comm is not None else e)  # pi^i(a^i | o^i, m)
         mean, log_std = self.mean_log_std(F.relu(h)).chunk(2, -1)
         return mean, log_std.clamp(-5, 2)
 
@@ -193,27 +192,11 @@ class Critic(nn.Module):
         self.v = nn.Sequential(nn.Linear(state_dim, embed), nn.ReLU(), nn.Linear(embed, 1))
         self.n_agents, self.embed = n_agents, embed
 
-    def agent_q(self, obs, action, detached_weights=False):  # (B, N, obs_dim), (B, N, act_dim) -> (B, N)
-        x = torch.cat([obs, action, self.agent_ids.expand(obs.shape[0], -1, -1)], -1)
-        if detached_weights:  # the same network, but gradients reach only its input (the actions)
-            weights = {name: p.detach() for name, p in self.q.named_parameters()}
-            return torch.func.functional_call(self.q, weights, (x,)).squeeze(-1)
-        return self.q(x).squeeze(-1)
-
-    def mixing(self, state):  # (B, S) -> the hypernetworks' weights of the mixer for these states
+    def forward(self, state, obs, action):  # (B, S), (B, N, obs_dim), (B, N, act_dim) -> Q_tot(s, o, a), (B,)
+        q = self.q(torch.cat([obs, action, self.agent_ids.expand(obs.shape[0], -1, -1)], -1))  # (B, N, 1) per agent
         w1 = self.hyper_w1(state).view(-1, self.n_agents, self.embed)  # no abs: non-monotonic
-        return w1, self.hyper_b1(state), self.hyper_w_final(state), self.v(state).squeeze(-1)
-
-    @staticmethod
-    def mix(q, mixing):  # (B, N) per-agent Q -> Q_tot (B,)
-        # float32 even under --bf16: bfloat16's spacing at Q_tot ~ 300 is 2, about one reward
-        with torch.autocast(q.device.type, enabled=False):
-            w1, b1, w_final, v = (m.float() for m in mixing)
-            hidden = F.elu((q.float()[..., None] * w1).sum(1) + b1)  # (B, embed)
-            return (hidden * w_final).sum(-1) + v
-
-    def forward(self, state, obs, action):  # Q_tot(s, o, a), (B,)
-        return self.mix(self.agent_q(obs, action), self.mixing(state))
+        hidden = F.elu((q * w1).sum(1) + self.hyper_b1(state))  # (B, embed)
+        return (hidden * self.hyper_w_final(state)).sum(-1) + self.v(state).squeeze(-1)
 
 
 def td_target(reward, done, next_q, gamma, critic_clip):
@@ -230,10 +213,66 @@ def actor_objective(q_policy, q_data, policy_action, data_action, alpha, beta):
     return -w * q_policy.mean() + beta * bc, bc
 
 
-def soft_update(target: list[torch.Tensor], source: list[torch.Tensor], tau: float):
-    """Polyak averaging of target parameters towards source parameters, t <- t + tau (s - t), in one call."""
+def soft_update(target: nn.Module, source: nn.Module, tau: float):
+    """Polyak averaging of the target network towards its source, t <- t + tau (s - t)."""
     with torch.no_grad():
-        torch._foreach_lerp_(target, source, tau)
+        for t, s in zip(target.parameters(), source.parameters()):
+            t.lerp_(s, tau)
+
+
+class B3C:
+    """The networks, optimisers and one training iteration of FACMAC+B3C(+CODA)."""
+
+    metrics = ("critic_loss", "actor_loss", "bc_loss", "q_data", "q_policy")
+
+    def __init__(self, args: Args, n_agents, obs_dim, act_dim, state_dim, device, alpha: float, critic_clip: float):
+        self.args, self.device, self.alpha, self.critic_clip = args, device, alpha, critic_clip
+        self.actor = Actor(n_agents, obs_dim, act_dim, args.hidden, args.comm, args.message_dim, args.heads).to(device)
+        self.critic = Critic(n_agents, obs_dim, act_dim, state_dim, args.hidden, args.mixer_embed).to(device)
+        self.target_critic = Critic(n_agents, obs_dim, act_dim, state_dim, args.hidden, args.mixer_embed).to(device)
+        self.target_critic.load_state_dict(self.critic.state_dict())
+        self.target_critic.requires_grad_(False)
+        # fused=True: one kernel for all parameters, the same arithmetic as Adam's loop over them
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.learning_rate, fused=True)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=args.learning_rate, fused=True)
+        self.networks = (self.actor, self.critic)  # what the divergence check inspects
+
+    def update(self, batch):
+        """One iteration in the official order: a' drawn from the actor as it is at the start; the actor step
+        (Eq. 7) through the critic as it is at the start; the critic step (Eq. 3); the soft update of the
+        target critic. Returns the metrics, detached."""
+        args = self.args
+        policy_action = self.actor.sample(batch["obs"])  # pi(o, m), reparameterised: Eq. 7's gradient flows through
+        with torch.no_grad():
+            next_action = self.actor.sample(batch["next_obs"])  # a' ~ pi(o', m'), before the actor moves
+            next_q = self.target_critic(batch["next_state"], batch["next_obs"], next_action)
+            y = td_target(batch["reward"], batch["done"], next_q, args.gamma, self.critic_clip)
+
+        q_data = self.critic(batch["state"], batch["obs"], batch["action"])  # Q_tot(s, o, a) of the data
+        q_policy = self.critic(batch["state"], batch["obs"], policy_action)  # Q_tot(s, o, pi(o, m))
+        actor_loss, bc = actor_objective(q_policy, q_data, policy_action, batch["action"], self.alpha, args.beta)
+        self.actor_optimizer.zero_grad()
+        actor_loss.backward()  # through every agent's Q into every agent's message encoder
+        nn.utils.clip_grad_norm_(self.actor.parameters(), args.grad_clip)
+        self.actor_optimizer.step()
+
+        critic_loss = F.mse_loss(q_data, y)  # Eq. 3
+        self.critic_optimizer.zero_grad()  # also drops the gradient the actor loss left in the critic
+        critic_loss.backward()
+        nn.utils.clip_grad_norm_(self.critic.parameters(), args.grad_clip)
+        self.critic_optimizer.step()
+
+        soft_update(self.target_critic, self.critic, args.tau)
+        return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(), "bc_loss": bc.detach(),
+                "q_data": q_data.detach().mean(), "q_policy": q_policy.detach().mean()}
+
+    def state_dict(self):
+        return {name: getattr(self, name).state_dict() for name in
+                ("actor", "critic", "target_critic", "actor_optimizer", "critic_optimizer")}
+
+    def load_state_dict(self, state):
+        for name, value in state.items():
+            getattr(self, name).load_state_dict(value)
 
 
 def attend(comm, c: torch.Tensor, heard: torch.Tensor, self_only: bool = False) -> torch.Tensor:
@@ -248,8 +287,8 @@ def attend(comm, c: torch.Tensor, heard: torch.Tensor, self_only: bool = False) 
     scores = torch.einsum("eihd,eijhd->eihj", q, k) / math.sqrt(width)  # (E, N, heads, N senders)
     if self_only:
         scores = scores.masked_fill(~torch.eye(N, dtype=torch.bool, device=c.device)[None, :, None], float("-inf"))
-    received = torch.einsum("eihj,eijhd->eihd", scores.softmax(-1), v).reshape(E, N, d_k)
-    return comm.norm(c + received)
+    attended = torch.einsum("eihj,eijhd->eihd", scores.softmax(-1), v).reshape(E, N, d_k)
+    return comm.norm(c + attended)
 
 
 def derangement(n: int, generator: torch.Generator, device) -> torch.Tensor:
@@ -294,20 +333,20 @@ def replace_received_messages(actor, messages: str, generator: torch.Generator):
     return actor.comm.register_forward_hook(replace)
 
 
-def evaluate(actor, task, episodes, seed, device, obs_transform=None, bf16=False, messages="own"):
+def evaluate(actor, task, episodes, seed, device, obs_convention="raw", messages="own"):
     """Mean and std of the deterministic return over `episodes` episodes run in parallel; one forward
     pass per step for all environments and agents, messages exchanged every step. The environments are
-    seeded apart from every dataset rollout (envs.evaluation_seed). `messages`: what the agents hear
-    (replace_received_messages; "own" as trained)."""
+    seeded apart from every dataset rollout (envs.evaluation_seed). `obs_convention`: the one the actor was
+    trained in; `messages`: what the agents hear (replace_received_messages; "own" as trained)."""
     hook = replace_received_messages(actor, messages, torch.Generator(device).manual_seed(seed))
     env = envs.make(task, episodes, seed=envs.evaluation_seed(seed))
     obs, state = env.reset()
     returns, done = np.zeros(episodes), np.zeros(episodes, bool)
     while not done.all():
-        if obs_transform == "omiga":
+        if obs_convention == "omiga":
             obs = data.omiga_obs(state, env.n_agents)
-        with torch.no_grad(), torch.autocast(device.type, torch.bfloat16, enabled=bf16):
-            action = actor.act(torch.as_tensor(obs, device=device)).float().cpu().numpy()
+        with torch.no_grad():
+            action = actor.act(torch.as_tensor(obs, device=device)).cpu().numpy()
         obs, state, reward, terminated, truncated, _ = env.step(action)
         returns += reward * ~done
         done |= terminated | truncated
@@ -315,68 +354,6 @@ def evaluate(actor, task, episodes, seed, device, obs_transform=None, bf16=False
     if hook is not None:
         hook.remove()
     return float(returns.mean()), float(returns.std())
-
-
-class B3C:
-    """The networks, optimisers and one training iteration of FACMAC+B3C(+CODA)."""
-
-    metrics = ("critic_loss", "actor_loss", "bc_loss", "q_data", "q_policy")
-
-    def __init__(self, args: Args, n_agents, obs_dim, act_dim, state_dim, device, alpha: float, critic_clip: float):
-        self.args, self.device, self.alpha, self.critic_clip = args, device, alpha, critic_clip
-        self.actor = Actor(n_agents, obs_dim, act_dim, args.hidden, args.comm, args.message_dim, args.heads).to(device)
-        self.critic = Critic(n_agents, obs_dim, act_dim, state_dim, args.hidden, args.mixer_embed).to(device)
-        self.target_critic = Critic(n_agents, obs_dim, act_dim, state_dim, args.hidden, args.mixer_embed).to(device)
-        self.target_critic.load_state_dict(self.critic.state_dict())
-        self.target_critic.requires_grad_(False)
-        # fused: one kernel for all parameters (CPU and CUDA), the same update as the loop over tensors
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.learning_rate, fused=True)
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=args.learning_rate, fused=True)
-        self.networks = (self.actor, self.critic)  # what the divergence check inspects
-        self.target_parameters = list(self.target_critic.parameters())
-
-    def losses(self, batch):
-        """Eq. 7's actor loss and Eq. 3's critic loss, both from the parameters at the start of the iteration
-        (the official order: a' is drawn before the actor step). Returns them with the BC term, Q_tot(s, o, a)
-        and Q_tot(s, o, pi)."""
-        B = batch["obs"].shape[0]
-        with torch.autocast(self.device.type, torch.bfloat16, enabled=self.args.bf16):
-            # one actor pass on o and o': pi(o, m) for Eq. 7 and a' ~ pi(o', m') for Eq. 3's target
-            policy_action, next_action = self.actor.sample(torch.cat([batch["obs"], batch["next_obs"]])).split(B)
-            mixing = self.critic.mixing(batch["state"])  # shared by Q_tot(s, o, a) and Q_tot(s, o, pi)
-            q_data = self.critic.mix(self.critic.agent_q(batch["obs"], batch["action"]), mixing)  # (B,)
-            # the actor loss moves the actor only: its path into the critic goes through detached weights
-            q_agents = self.critic.agent_q(batch["obs"], policy_action, detached_weights=True)
-            q_policy = self.critic.mix(q_agents, [m.detach() for m in mixing])  # (B,)
-            with torch.no_grad():
-                next_q = self.target_critic(batch["next_state"], batch["next_obs"], next_action)
-        actor_loss, bc = actor_objective(q_policy, q_data, policy_action.float(), batch["action"], self.alpha,
-                                         self.args.beta)
-        target = td_target(batch["reward"], batch["done"], next_q, self.args.gamma, self.critic_clip)
-        return actor_loss, F.mse_loss(q_data, target), bc, q_data, q_policy
-
-    def update(self, batch):
-        """One iteration: both losses, one backward pass (they reach disjoint parameters), then the actor and
-        the critic steps, each with its own gradient clip. Returns detached metrics."""
-        actor_loss, critic_loss, bc, q_data, q_policy = self.losses(batch)
-        optimizers = (self.actor_optimizer, self.critic_optimizer)
-        for optimizer in optimizers:
-            optimizer.zero_grad(set_to_none=True)
-        (actor_loss + critic_loss).backward()
-        for optimizer in optimizers:
-            nn.utils.clip_grad_norm_(optimizer.param_groups[0]["params"], self.args.grad_clip, foreach=True)
-            optimizer.step()
-        soft_update(self.target_parameters, self.critic_optimizer.param_groups[0]["params"], self.args.tau)
-        return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(), "bc_loss": bc.detach(),
-                "q_data": q_data.detach().mean(), "q_policy": q_policy.detach().mean()}
-
-    def state_dict(self):
-        return {name: getattr(self, name).state_dict() for name in
-                ("actor", "critic", "target_critic", "actor_optimizer", "critic_optimizer")}
-
-    def load_state_dict(self, state):
-        for name, value in state.items():
-            getattr(self, name).load_state_dict(value)
 
 
 def argument_problems(args: Args) -> list[str]:
@@ -439,8 +416,8 @@ def train(args: Args):
             dataset = data.with_omiga_obs(dataset, args.task)
     except (ValueError, FileNotFoundError) as error:
         raise SystemExit(f"error: {error}") from None
-    obs_transform, obs_dim = dataset.info.get("obs_transform"), dataset.obs.shape[-1]  # OMIGA's convention differs
-    if obs_transform == "omiga":  # as the official code: the mixer sees the agents' z-scored vectors, not the state
+    obs_convention, obs_dim = dataset.info.get("obs_convention", "raw"), dataset.obs.shape[-1]  # published: "omiga"
+    if obs_convention == "omiga":  # as the official code: the mixer sees the agents' z-scored vectors, not the state
         dataset.state = official_mixer_input(dataset.obs)
         state_dim = dataset.state.shape[-1]
     dataset_card = data.card(dataset) | {"task": args.task, "dataset": args.dataset,
@@ -453,8 +430,8 @@ def train(args: Args):
     print(f"dataset {args.task} {args.dataset}: {len(buffer.transitions):,} transitions, "
           f"return mean {buffer.return_mean:.1f}, max {buffer.return_max:.1f}")
     learner, in_effect = make_learner(args, N, obs_dim, act_dim, state_dim, device, buffer)
-    in_effect |= {"eval_episodes": episodes, "obs_transform": obs_transform,
-                  "mixer_input": "the state" if obs_transform is None else OFFICIAL_MIXER_INPUT,
+    in_effect |= {"eval_episodes": episodes, "obs_convention": obs_convention,
+                  "mixer_input": "the state" if obs_convention == "raw" else OFFICIAL_MIXER_INPUT,
                   "time_limits_terminal": args.time_limits_terminal}
 
     header = ["iteration", "seconds", *learner.metrics, "eval_return_mean", "eval_return_std", "normalized_score",
@@ -489,7 +466,7 @@ def train(args: Args):
         print(f"iteration {iteration:>8,}  {losses}  {speed:.1f} it/s", flush=True)
         evaluation = ["", "", ""]
         if evaluating:
-            mean, std = evaluate(learner.actor, args.task, episodes, args.seed, device, obs_transform, args.bf16)
+            mean, std = evaluate(learner.actor, args.task, episodes, args.seed, device, obs_convention)
             evaluation = [mean, std, mean / buffer.return_mean]  # normalised score: return / dataset mean return
             print(f"iteration {iteration:>8,}  eval return {mean:.1f} +- {std:.1f}  normalised score "
                   f"{evaluation[2]:.3f}", flush=True)
@@ -497,7 +474,7 @@ def train(args: Args):
                      round(speed, 1)])
         write_rows_atomic(metrics_path, rows)
         if evaluating and args.save_model:
-            save_model(os.path.join(run_dir, "model.pt"), learner.actor, args, N, obs_dim, act_dim, obs_transform,
+            save_model(os.path.join(run_dir, "model.pt"), learner.actor, args, N, obs_dim, act_dim, obs_convention,
                        buffer.return_mean, iteration)
         save_atomic({"script": SCRIPT, "args": asdict(args), "dataset": dataset_card,
                      "learner": learner.state_dict(), "sampler_rng": buffer.generator.get_state(),
@@ -515,7 +492,7 @@ def evaluate_saved_model(args: Args):
     task = saved["args"]["task"]
     episodes = evaluation_episodes(args.eval_episodes, task)
     try:  # an actor trained with --no-comm has no messages to replace
-        mean, std = evaluate(actor, task, episodes, args.seed, device, saved["obs_transform"], args.bf16, args.messages)
+        mean, std = evaluate(actor, task, episodes, args.seed, device, saved["obs_convention"], args.messages)
     except ValueError as error:
         raise SystemExit(f"error: {error}") from None
     print(f"{args.eval_only} ({task}, messages {args.messages}): return {mean:.1f} +- {std:.1f} over {episodes} "
@@ -705,10 +682,10 @@ def log_rows_up_to(path: str, header: list[str], last: int) -> list[list]:
     return rows[:1] + [row for row in rows[1:] if int(row[0]) <= last]
 
 
-def save_model(path, actor, args, n_agents, obs_dim, act_dim, obs_transform, dataset_return_mean, iteration):
+def save_model(path, actor, args, n_agents, obs_dim, act_dim, obs_convention, dataset_return_mean, iteration):
     """The actor and what evaluating it needs: its sizes, the observation convention, the normaliser of scores."""
     save_atomic({"script": SCRIPT, "actor": actor.state_dict(), "args": asdict(args), "n_agents": n_agents,
-                 "obs_dim": obs_dim, "act_dim": act_dim, "obs_transform": obs_transform,
+                 "obs_dim": obs_dim, "act_dim": act_dim, "obs_convention": obs_convention,
                  "dataset_return_mean": dataset_return_mean, "iteration": iteration}, path)
 
 
@@ -757,7 +734,7 @@ def benchmark(args, iterations=300):
         metrics = learner.update(buffer.sample(args.batch_size))
     next(iter(metrics.values())).item()  # waits for the device
     seconds = time.perf_counter() - start
-    print(f"benchmark {args.task} comm={args.comm} bf16={args.bf16} device={learner.device} "
+    print(f"benchmark {args.task} comm={args.comm} device={learner.device} "
           f"threads={torch.get_num_threads()}: {iterations / seconds:.1f} iterations/s")
 
 

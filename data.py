@@ -67,7 +67,7 @@ class Dataset:
     terminated: np.ndarray  # (R,) bool
     truncated: np.ndarray  # (R,) bool
     last: np.ndarray  # (R,) bool, row is an episode's final observation (not a transition)
-    info: dict = field(default_factory=dict)  # how it was made; "obs_transform" for published files
+    info: dict = field(default_factory=dict)  # how it was made; "obs_convention": "omiga" for published files
 
     def __post_init__(self):
         rows = len(self.reward)
@@ -332,7 +332,7 @@ def _check_dims(dataset: Dataset, task: str, source: str):
     expected = {"state": (env.state_dim,), "obs": (env.n_agents, env.obs_dim), "action": (env.n_agents, env.act_dim)}
     for name, shape in expected.items():
         got = getattr(dataset, name).shape[1:]
-        if got != shape and not (name == "obs" and dataset.info.get("obs_transform") == "omiga"):
+        if got != shape and not (name == "obs" and dataset.info.get("obs_convention", "raw") == "omiga"):
             raise ValueError(f"{source}: {name} has per-row shape {got} but task {task!r} needs {shape}; "
                              f"is it a dataset of another task?")
 
@@ -371,12 +371,12 @@ def with_omiga_obs(dataset: Dataset, task: str) -> Dataset:
     if kind == "pp" or rest[1] is not None:
         raise ValueError(f"the omiga observation convention is for fully observable tasks (hop, ant, hc, sw); "
                          f"{task!r} is partially observable: use the raw convention")
-    if dataset.info.get("obs_transform") == "omiga":
+    if dataset.info.get("obs_convention", "raw") == "omiga":
         return dataset
     n_agents = dataset.obs.shape[1]
     return Dataset(**{name: getattr(dataset, name) for name in FIELDS if name != "obs"},
                    obs=omiga_obs(dataset.state, n_agents).astype(np.float32),
-                   info=dataset.info | {"obs_transform": "omiga"})
+                   info=dataset.info | {"obs_convention": "omiga"})
 
 
 def refuse_non_finite(arrays: dict, source: str):
@@ -434,7 +434,7 @@ def load_hdf5(path: str, task: str) -> Dataset:
                              f"; is it a file of another task?")
     info = {"task": task, "source": os.path.basename(path), "format": fmt}
     if fmt == "omiga" and o.shape[-1] == S + N:
-        info["obs_transform"] = "omiga"  # evaluation must feed omiga_obs(state) to the policy
+        info["obs_convention"] = "omiga"  # evaluation must feed omiga_obs(state) to the policy
     elif o.shape[-1] != env.obs_dim:
         raise ValueError(f"{path}: observations have {o.shape[-1]} values per agent; task {task!r} has {env.obs_dim}"
                          + (f" (or {S + N} in OMIGA's convention)" if fmt == "omiga" else ""))

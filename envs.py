@@ -370,7 +370,7 @@ class PredatorPrey:
 
 def parse_task(task: str):
     """("mamujoco", robot, K or None) or ("pp", radius); raises ValueError listing the known tasks."""
-    match = re.fullmatch(r"(hop|ant|hc|sw)(?:-k(\d+))?", task)
+    match = re.fullmatch(rf"({'|'.join(ROBOTS)})(?:-k(\d+))?", task)
     if match:
         return "mamujoco", match.group(1), None if match.group(2) is None else int(match.group(2))
     match = re.fullmatch(r"pp-(\d+(?:\.\d+)?)", task)

@@ -49,8 +49,6 @@ class Args:
     """seed of the network initialisation, the batch sampling and the evaluation environments"""
     device: str = "auto"
     """cpu, cuda, or auto (cuda when available)"""
-    bf16: bool = False
-    """run the networks under bfloat16 autocast (weights, optimiser and losses stay float32)"""
     threads: int = 0
     """torch CPU threads (0: torch's default, one per core)"""
     run_name: str = ""
@@ -126,9 +124,10 @@ class Communication(nn.Module):
     def forward(self, encoding: torch.Tensor) -> torch.Tensor:  # (B, N, encoding_dim) -> (B, N, d_k)
         c = self.message(encoding)  # (B, N, d_k) every agent's message
         B, N, d_k = c.shape
-        q, k, v = self.query_key_value(c).view(B, N, 3, self.heads, d_k // self.heads).permute(2, 0, 3, 1, 4)  # (B, H, N, d_k/H)
-        received = F.scaled_dot_product_attention(q, k, v)  # Eq. 5: softmax(Q K^T / sqrt(d_k)) V over the agents
-        return self.norm(c + received.transpose(1, 2).reshape(B, N, d_k))  # residual connection and layer norm
+        q_k_v = self.query_key_value(c).view(B, N, 3, self.heads, d_k // self.heads)
+        q, k, v = q_k_v.permute(2, 0, 3, 1, 4)  # each (B, heads, N, d_k / heads)
+        attended = F.scaled_dot_product_attention(q, k, v)  # Eq. 5: softmax(Q K^T / sqrt(d_k)) V, over all N agents
+        return self.norm(c + attended.transpose(1, 2).reshape(B, N, d_k))  # residual connection and layer norm
 
 
 class Actor(nn.Module):
@@ -140,16 +139,13 @@ class Actor(nn.Module):
         self.register_buffer("agent_ids", torch.eye(n_agents))
         self.encoder = nn.Sequential(nn.Linear(obs_dim + n_agents, hidden), nn.ReLU())  # f
         self.comm = Communication(hidden, message_dim, heads) if comm else None
-        self.trunk = nn.Linear(hidden + (message_dim if comm else 0), hidden)  # one layer on [e^i, attention output]
+        self.policy_layer = nn.Linear(hidden + (message_dim if comm else 0), hidden)  # on [e^i, attention output]
         self.mean_log_std = nn.Linear(hidden, 2 * act_dim)  # the mean and log-std heads side by side
 
     def forward(self, obs):  # (B, N, obs_dim) -> mean, log_std of the pre-tanh Gaussian, (B, N, act_dim)
         e = self.encoder(torch.cat([obs, self.agent_ids.expand(obs.shape[0], -1, -1)], -1))  # (B, N, hidden)
-        h = self.trunk(torch.cat([e, self.comm(e)], -1) if self.comm is not None else e)  # pi^i(a^i | o^i, m)
-        # the heads in float32 even under --bf16: the data's actions on the +-1 bound put the mean near
-        # atanh(1 - action_eps) (3.8 by default), where bfloat16's spacing (0.016) exceeds the smallest std (e^-5)
-        with torch.autocast(h.device.type, enabled=False):
-            mean, log_std = self.mean_log_std(F.relu(h).float()).chunk(2, -1)
+        h = self.policy_layer(torch.cat([e, self.comm(e)], -1) if self.comm is not None else e)  # pi^i(a^i | o^i, m)
+        mean, log_std = self.mean_log_std(F.relu(h)).chunk(2, -1)
         return mean.clamp(-9, 9), log_std.clamp(-5, 2)  # official OMIGA: mean in [-9, 9], log-std in [-5, 2]
 
     def log_prob(self, obs, action, action_eps):
@@ -171,10 +167,10 @@ class AgentValues(nn.Module):
     def __init__(self, n_agents, obs_dim, act_dim, hidden):
         super().__init__()
         self.register_buffer("agent_ids", torch.eye(n_agents))
-        mlp = lambda in_dim: nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden),  # noqa: E731
-                                           nn.ReLU(), nn.Linear(hidden, 1))
-        self.q = mlp(obs_dim + act_dim + n_agents)
-        self.v = mlp(obs_dim + n_agents)
+        self.q = nn.Sequential(nn.Linear(obs_dim + act_dim + n_agents, hidden), nn.ReLU(),
+                               nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+        self.v = nn.Sequential(nn.Linear(obs_dim + n_agents, hidden), nn.ReLU(),
+                               nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, 1))
 
     def agent_q(self, obs, action):  # (B, N, obs_dim), (B, N, act_dim) -> (B, N)
         return self.q(torch.cat([obs, action, self.agent_ids.expand(obs.shape[0], -1, -1)], -1)).squeeze(-1)
@@ -198,25 +194,107 @@ class Mixer(nn.Module):
         return self.weights(h).abs(), self.bias(h).squeeze(-1)
 
 
-def omiga_losses(q_tot, target_q, w_target, v, target_v_tot, log_prob, reward, done, alpha, gamma):
-    """OMIGA's three losses on a batch: the Q and V losses that realise Eq. 1's regularised objective agent by
-    agent, and the policy loss of Eq. 2 (Eq. 6 with the messages inside log_prob).
-
-    q_tot: sum_i w_i Q_i + b (B,); target_q: Q'_i (B, N); w_target: w'(s) (B, N); v: V_i (B, N);
-    target_v_tot: sum_i w'_i V'_i(o'_i) + b' at the next state (B,); log_prob: log pi(a^i | o^i, m) (B, N).
-    """
-    q_loss = F.mse_loss(q_tot, reward + gamma * (1 - done) * target_v_tot)  # in-sample TD target: V', never a new action
-    z = ((w_target * target_q - w_target * v) / alpha).clamp(-10, 10)  # w'_i (Q'_i - V_i) / alpha
-    max_z = torch.clamp(z.max(), min=-1.0).detach()  # stabiliser: exp(z - max_z) cannot overflow
-    v_loss = (torch.exp(z - max_z) + torch.exp(-max_z) * w_target * v / alpha).mean()  # OMIGA's V loss, scaled by exp(-max_z)
-    policy_loss = -(torch.exp(z).detach() * log_prob).mean()  # Eq. 2 / 6: weighted log-likelihood
-    return policy_loss, q_loss, v_loss
+def q_objective(q_tot, reward, done, next_v_tot, gamma):
+    """OMIGA's Q loss: the TD error of Q_tot = sum_i w_i Q_i + b against r + gamma (1 - d) V'_tot(s'), where
+    V'_tot = sum_i w'_i V'_i(o'_i) + b' comes from the target networks: in-sample, no action is drawn for s'."""
+    return F.mse_loss(q_tot, reward + gamma * (1 - done) * next_v_tot)
 
 
-def soft_update(target: list[torch.Tensor], source: list[torch.Tensor], tau: float):
-    """Polyak averaging of target parameters towards source parameters, t <- t + tau (s - t), in one call."""
+def weighted_advantage(target_q, v, w_target, alpha):
+    """z_i = w'_i (Q'_i(o^i, a^i) - V_i(o^i)) / alpha, clamped to [-10, 10] as the official code does: (B, N)."""
+    return ((w_target * target_q - w_target * v) / alpha).clamp(-10, 10)
+
+
+def v_objective(z, v, w_target, alpha):
+    """OMIGA's V loss, Eq. 1's value regularisation made local: mean_i [exp(z_i) + w'_i V_i / alpha]. Its minimum
+    over V_i sets E_a[exp(z_i)] = 1, V_i = (alpha / w'_i) log E_a exp(w'_i Q'_i / alpha), a soft maximum of the
+    data's Q'_i. The official code scales it by exp(-max_z), max_z = max(max z, -1): so is it here (the exp
+    cannot overflow; the gradient is scaled by the same positive constant)."""
+    max_z = torch.clamp(z.max(), min=-1.0).detach()
+    return (torch.exp(z - max_z) + torch.exp(-max_z) * w_target * v / alpha).mean()
+
+
+def policy_objective(z, log_prob):
+    """Eq. 2 (Eq. 6 with the messages inside log_prob): advantage-weighted regression,
+    -mean_i exp(z_i) log pi^i(a^i | o^i, m), the weights exp(z_i) held constant."""
+    return -(torch.exp(z).detach() * log_prob).mean()
+
+
+def soft_update(target: nn.Module, source: nn.Module, tau: float):
+    """Polyak averaging of the target network towards its source, t <- t + tau (s - t)."""
     with torch.no_grad():
-        torch._foreach_lerp_(target, source, tau)
+        for t, s in zip(target.parameters(), source.parameters()):
+            t.lerp_(s, tau)
+
+
+class OMIGA:
+    """The networks, optimisers and one training iteration of OMIGA(+CODA)."""
+
+    metrics = ("policy_loss", "q_loss", "v_loss")
+
+    def __init__(self, args: Args, n_agents, obs_dim, act_dim, state_dim, device):
+        self.args, self.device = args, device
+        self.actor = Actor(n_agents, obs_dim, act_dim, args.hidden, args.comm, args.message_dim, args.heads).to(device)
+        self.values = AgentValues(n_agents, obs_dim, act_dim, args.hidden).to(device)
+        self.mixer = Mixer(n_agents, state_dim, args.mixer_hidden).to(device)
+        self.target_values = AgentValues(n_agents, obs_dim, act_dim, args.hidden).to(device)
+        self.target_mixer = Mixer(n_agents, state_dim, args.mixer_hidden).to(device)
+        self.target_values.load_state_dict(self.values.state_dict())
+        self.target_mixer.load_state_dict(self.mixer.state_dict())
+        self.target_values.requires_grad_(False)
+        self.target_mixer.requires_grad_(False)
+        self.q_parameters = [*self.values.q.parameters(), *self.mixer.parameters()]  # the Q loss trains both
+        # fused=True: one kernel for all parameters, the same arithmetic as Adam's loop over them
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.learning_rate, fused=True)
+        self.q_optimizer = torch.optim.Adam(self.q_parameters, lr=args.learning_rate, fused=True)
+        self.v_optimizer = torch.optim.Adam(self.values.v.parameters(), lr=args.learning_rate, fused=True)
+        self.networks = (self.actor, self.values, self.mixer)  # what the divergence check inspects
+
+    def update(self, batch):
+        """One iteration in the official order: the policy step (Eq. 6), the Q step, the V step, the soft update
+        of the target networks. No loss depends on another's step. Returns the metrics, detached."""
+        args = self.args
+        with torch.no_grad():  # the target networks
+            w_target, _ = self.target_mixer(batch["state"])  # w'(s), (B, N)
+            target_q = self.target_values.agent_q(batch["obs"], batch["action"])  # Q'_i(o^i, a^i), (B, N)
+            next_w, next_b = self.target_mixer(batch["next_state"])
+            next_v_tot = (next_w * self.target_values.agent_v(batch["next_obs"])).sum(-1) + next_b  # V'_tot(s')
+        v = self.values.agent_v(batch["obs"])  # V_i(o^i), (B, N)
+        z = weighted_advantage(target_q, v, w_target, args.alpha)
+
+        log_prob = self.actor.log_prob(batch["obs"], batch["action"], args.action_eps)  # the messages inside
+        policy_loss = policy_objective(z, log_prob)
+        self.actor_optimizer.zero_grad()
+        policy_loss.backward()  # into every agent's message encoder through every agent's log-likelihood
+        nn.utils.clip_grad_norm_(self.actor.parameters(), args.grad_clip)
+        self.actor_optimizer.step()
+
+        w, b = self.mixer(batch["state"])
+        q_tot = (w * self.values.agent_q(batch["obs"], batch["action"])).sum(-1) + b  # sum_i w_i Q_i + b
+        q_loss = q_objective(q_tot, batch["reward"], batch["done"], next_v_tot, args.gamma)
+        self.q_optimizer.zero_grad()
+        q_loss.backward()
+        nn.utils.clip_grad_norm_(self.q_parameters, args.grad_clip)
+        self.q_optimizer.step()
+
+        v_loss = v_objective(z, v, w_target, args.alpha)
+        self.v_optimizer.zero_grad()
+        v_loss.backward()
+        nn.utils.clip_grad_norm_(self.values.v.parameters(), args.grad_clip)
+        self.v_optimizer.step()
+
+        soft_update(self.target_values, self.values, args.tau)
+        soft_update(self.target_mixer, self.mixer, args.tau)
+        return {"policy_loss": policy_loss.detach(), "q_loss": q_loss.detach(), "v_loss": v_loss.detach()}
+
+    def state_dict(self):
+        return {name: getattr(self, name).state_dict() for name in
+                ("actor", "values", "mixer", "target_values", "target_mixer", "actor_optimizer", "q_optimizer",
+                 "v_optimizer")}
+
+    def load_state_dict(self, state):
+        for name, value in state.items():
+            getattr(self, name).load_state_dict(value)
 
 
 def attend(comm, c: torch.Tensor, heard: torch.Tensor, self_only: bool = False) -> torch.Tensor:
@@ -231,8 +309,8 @@ def attend(comm, c: torch.Tensor, heard: torch.Tensor, self_only: bool = False) 
     scores = torch.einsum("eihd,eijhd->eihj", q, k) / math.sqrt(width)  # (E, N, heads, N senders)
     if self_only:
         scores = scores.masked_fill(~torch.eye(N, dtype=torch.bool, device=c.device)[None, :, None], float("-inf"))
-    received = torch.einsum("eihj,eijhd->eihd", scores.softmax(-1), v).reshape(E, N, d_k)
-    return comm.norm(c + received)
+    attended = torch.einsum("eihj,eijhd->eihd", scores.softmax(-1), v).reshape(E, N, d_k)
+    return comm.norm(c + attended)
 
 
 def derangement(n: int, generator: torch.Generator, device) -> torch.Tensor:
@@ -277,20 +355,20 @@ def replace_received_messages(actor, messages: str, generator: torch.Generator):
     return actor.comm.register_forward_hook(replace)
 
 
-def evaluate(actor, task, episodes, seed, device, obs_transform=None, bf16=False, messages="own"):
+def evaluate(actor, task, episodes, seed, device, obs_convention="raw", messages="own"):
     """Mean and std of the deterministic return over `episodes` episodes run in parallel; one forward
     pass per step for all environments and agents, messages exchanged every step. The environments are
-    seeded apart from every dataset rollout (envs.evaluation_seed). `messages`: what the agents hear
-    (replace_received_messages; "own" as trained)."""
+    seeded apart from every dataset rollout (envs.evaluation_seed). `obs_convention`: the one the actor was
+    trained in; `messages`: what the agents hear (replace_received_messages; "own" as trained)."""
     hook = replace_received_messages(actor, messages, torch.Generator(device).manual_seed(seed))
     env = envs.make(task, episodes, seed=envs.evaluation_seed(seed))
     obs, state = env.reset()
     returns, done = np.zeros(episodes), np.zeros(episodes, bool)
     while not done.all():
-        if obs_transform == "omiga":
+        if obs_convention == "omiga":
             obs = data.omiga_obs(state, env.n_agents)
-        with torch.no_grad(), torch.autocast(device.type, torch.bfloat16, enabled=bf16):
-            action = actor.act(torch.as_tensor(obs, device=device)).float().cpu().numpy()
+        with torch.no_grad():
+            action = actor.act(torch.as_tensor(obs, device=device)).cpu().numpy()
         obs, state, reward, terminated, truncated, _ = env.step(action)
         returns += reward * ~done
         done |= terminated | truncated
@@ -298,72 +376,6 @@ def evaluate(actor, task, episodes, seed, device, obs_transform=None, bf16=False
     if hook is not None:
         hook.remove()
     return float(returns.mean()), float(returns.std())
-
-
-class OMIGA:
-    """The networks, optimisers and one training iteration of OMIGA(+CODA)."""
-
-    metrics = ("policy_loss", "q_loss", "v_loss")
-
-    def __init__(self, args: Args, n_agents, obs_dim, act_dim, state_dim, device):
-        self.args, self.device = args, device
-        self.actor = Actor(n_agents, obs_dim, act_dim, args.hidden, args.comm, args.message_dim, args.heads).to(device)
-        self.values = AgentValues(n_agents, obs_dim, act_dim, args.hidden).to(device)
-        self.mixer = Mixer(n_agents, state_dim, args.mixer_hidden).to(device)
-        self.target_values = AgentValues(n_agents, obs_dim, act_dim, args.hidden).to(device)
-        self.target_mixer = Mixer(n_agents, state_dim, args.mixer_hidden).to(device)
-        self.target_values.load_state_dict(self.values.state_dict())
-        self.target_mixer.load_state_dict(self.mixer.state_dict())
-        self.target_values.requires_grad_(False)
-        self.target_mixer.requires_grad_(False)
-        # fused: one kernel for all parameters (CPU and CUDA), the same update as the loop over tensors
-        adam = lambda params: torch.optim.Adam(params, lr=args.learning_rate, fused=True)  # noqa: E731
-        self.actor_optimizer = adam(self.actor.parameters())
-        self.q_optimizer = adam([*self.values.q.parameters(), *self.mixer.parameters()])
-        self.v_optimizer = adam(self.values.v.parameters())
-        self.networks = (self.actor, self.values, self.mixer)  # what the divergence check inspects
-        self.target_parameters = [*self.target_values.parameters(), *self.target_mixer.parameters()]
-        self.source_parameters = [*self.values.parameters(), *self.mixer.parameters()]
-
-    def losses(self, batch):
-        with torch.autocast(self.device.type, torch.bfloat16, enabled=self.args.bf16):
-            with torch.no_grad():
-                w_target, _ = self.target_mixer(batch["state"])
-                target_q = self.target_values.agent_q(batch["obs"], batch["action"]).float()
-                next_w, next_b = self.target_mixer(batch["next_state"])
-                next_v = self.target_values.agent_v(batch["next_obs"])
-                target_v_tot = (next_w.float() * next_v.float()).sum(-1) + next_b.float()  # sum_i w'_i V'_i + b'
-            w, b = self.mixer(batch["state"])
-            # Q_tot = sum_i w_i Q_i + b, mixed in float32 even under --bf16 (bfloat16's spacing at 300 is 2)
-            q_tot = (w.float() * self.values.agent_q(batch["obs"], batch["action"]).float()).sum(-1) + b.float()
-            v = self.values.agent_v(batch["obs"]).float()
-            # log pi(a^i | o^i, m): the messages are exchanged inside the actor
-            log_prob = self.actor.log_prob(batch["obs"], batch["action"], self.args.action_eps).float()
-        return omiga_losses(q_tot, target_q, w_target.float(), v, target_v_tot, log_prob,
-                            batch["reward"], batch["done"], self.args.alpha, self.args.gamma)
-
-    def update(self, batch):
-        """One iteration of the policy, Q and V updates. The three losses reach disjoint parameters and none
-        depends on another's update, so one backward pass gives each its own gradients. Returns detached metrics."""
-        policy_loss, q_loss, v_loss = self.losses(batch)
-        optimizers = (self.actor_optimizer, self.q_optimizer, self.v_optimizer)
-        for optimizer in optimizers:
-            optimizer.zero_grad(set_to_none=True)
-        (policy_loss + q_loss + v_loss).backward()
-        for optimizer in optimizers:  # each network's gradient is clipped on its own, as with three backward passes
-            nn.utils.clip_grad_norm_(optimizer.param_groups[0]["params"], self.args.grad_clip, foreach=True)
-            optimizer.step()
-        soft_update(self.target_parameters, self.source_parameters, self.args.tau)
-        return {"policy_loss": policy_loss.detach(), "q_loss": q_loss.detach(), "v_loss": v_loss.detach()}
-
-    def state_dict(self):
-        return {name: getattr(self, name).state_dict() for name in
-                ("actor", "values", "mixer", "target_values", "target_mixer", "actor_optimizer", "q_optimizer",
-                 "v_optimizer")}
-
-    def load_state_dict(self, state):
-        for name, value in state.items():
-            getattr(self, name).load_state_dict(value)
 
 
 def argument_problems(args: Args) -> list[str]:
@@ -420,8 +432,8 @@ def train(args: Args):
             dataset = data.with_omiga_obs(dataset, args.task)
     except (ValueError, FileNotFoundError) as error:
         raise SystemExit(f"error: {error}") from None
-    obs_transform, obs_dim = dataset.info.get("obs_transform"), dataset.obs.shape[-1]  # OMIGA's convention differs
-    if obs_transform == "omiga":  # as the official code: the mixer sees the agents' z-scored vectors, not the state
+    obs_convention, obs_dim = dataset.info.get("obs_convention", "raw"), dataset.obs.shape[-1]  # published: "omiga"
+    if obs_convention == "omiga":  # as the official code: the mixer sees the agents' z-scored vectors, not the state
         dataset.state = official_mixer_input(dataset.obs)
         state_dim = dataset.state.shape[-1]
     dataset_card = data.card(dataset) | {"task": args.task, "dataset": args.dataset,
@@ -434,8 +446,8 @@ def train(args: Args):
     print(f"dataset {args.task} {args.dataset}: {len(buffer.transitions):,} transitions, "
           f"return mean {buffer.return_mean:.1f}, max {buffer.return_max:.1f}")
     learner, in_effect = make_learner(args, N, obs_dim, act_dim, state_dim, device, buffer)
-    in_effect |= {"eval_episodes": episodes, "obs_transform": obs_transform,
-                  "mixer_input": "the state" if obs_transform is None else OFFICIAL_MIXER_INPUT,
+    in_effect |= {"eval_episodes": episodes, "obs_convention": obs_convention,
+                  "mixer_input": "the state" if obs_convention == "raw" else OFFICIAL_MIXER_INPUT,
                   "time_limits_terminal": args.time_limits_terminal}
 
     header = ["iteration", "seconds", *learner.metrics, "eval_return_mean", "eval_return_std", "normalized_score",
@@ -470,7 +482,7 @@ def train(args: Args):
         print(f"iteration {iteration:>8,}  {losses}  {speed:.1f} it/s", flush=True)
         evaluation = ["", "", ""]
         if evaluating:
-            mean, std = evaluate(learner.actor, args.task, episodes, args.seed, device, obs_transform, args.bf16)
+            mean, std = evaluate(learner.actor, args.task, episodes, args.seed, device, obs_convention)
             evaluation = [mean, std, mean / buffer.return_mean]  # normalised score: return / dataset mean return
             print(f"iteration {iteration:>8,}  eval return {mean:.1f} +- {std:.1f}  normalised score "
                   f"{evaluation[2]:.3f}", flush=True)
@@ -478,7 +490,7 @@ def train(args: Args):
                      round(speed, 1)])
         write_rows_atomic(metrics_path, rows)
         if evaluating and args.save_model:
-            save_model(os.path.join(run_dir, "model.pt"), learner.actor, args, N, obs_dim, act_dim, obs_transform,
+            save_model(os.path.join(run_dir, "model.pt"), learner.actor, args, N, obs_dim, act_dim, obs_convention,
                        buffer.return_mean, iteration)
         save_atomic({"script": SCRIPT, "args": asdict(args), "dataset": dataset_card,
                      "learner": learner.state_dict(), "sampler_rng": buffer.generator.get_state(),
@@ -496,7 +508,7 @@ def evaluate_saved_model(args: Args):
     task = saved["args"]["task"]
     episodes = evaluation_episodes(args.eval_episodes, task)
     try:  # an actor trained with --no-comm has no messages to replace
-        mean, std = evaluate(actor, task, episodes, args.seed, device, saved["obs_transform"], args.bf16, args.messages)
+        mean, std = evaluate(actor, task, episodes, args.seed, device, saved["obs_convention"], args.messages)
     except ValueError as error:
         raise SystemExit(f"error: {error}") from None
     print(f"{args.eval_only} ({task}, messages {args.messages}): return {mean:.1f} +- {std:.1f} over {episodes} "
@@ -686,10 +698,10 @@ def log_rows_up_to(path: str, header: list[str], last: int) -> list[list]:
     return rows[:1] + [row for row in rows[1:] if int(row[0]) <= last]
 
 
-def save_model(path, actor, args, n_agents, obs_dim, act_dim, obs_transform, dataset_return_mean, iteration):
+def save_model(path, actor, args, n_agents, obs_dim, act_dim, obs_convention, dataset_return_mean, iteration):
     """The actor and what evaluating it needs: its sizes, the observation convention, the normaliser of scores."""
     save_atomic({"script": SCRIPT, "actor": actor.state_dict(), "args": asdict(args), "n_agents": n_agents,
-                 "obs_dim": obs_dim, "act_dim": act_dim, "obs_transform": obs_transform,
+                 "obs_dim": obs_dim, "act_dim": act_dim, "obs_convention": obs_convention,
                  "dataset_return_mean": dataset_return_mean, "iteration": iteration}, path)
 
 
@@ -738,7 +750,7 @@ def benchmark(args, iterations=300):
         metrics = learner.update(buffer.sample(args.batch_size))
     next(iter(metrics.values())).item()  # waits for the device
     seconds = time.perf_counter() - start
-    print(f"benchmark {args.task} comm={args.comm} bf16={args.bf16} device={learner.device} "
+    print(f"benchmark {args.task} comm={args.comm} device={learner.device} "
           f"threads={torch.get_num_threads()}: {iterations / seconds:.1f} iterations/s")
 
 

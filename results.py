@@ -469,8 +469,9 @@ def save(fig, name: str, figures: str) -> str:
     return os.path.relpath(path, os.path.dirname(os.path.dirname(figures)))
 
 
-def learning_curves(table: dict, figures: str, plt) -> str:
-    cases = sorted(table, key=lambda c: (c[0], row_key(c[1], c[2]), c[3]))
+def learning_curves(table: dict, figures: str, plt, family: str = "", name: str = "learning_curves.png") -> str:
+    """Every case's evaluations (of one algorithm family if given): mean over seeds, band from lowest to highest."""
+    cases = sorted((c for c in table if c[0] == family or not family), key=lambda c: (c[0], row_key(c[1], c[2]), c[3]))
     cols = 3
     fig, axes = plt.subplots((len(cases) + cols - 1) // cols, cols, figsize=(4.2 * cols, 3 * ((len(cases) + cols - 1) // cols)),
                              squeeze=False)
@@ -488,7 +489,7 @@ def learning_curves(table: dict, figures: str, plt) -> str:
     fig.supxlabel("iteration")
     fig.supylabel("evaluation return")
     fig.tight_layout()
-    return save(fig, "learning_curves.png", figures)
+    return save(fig, name, figures)
 
 
 def figure_4(table: dict, figures: str, plt) -> str:
@@ -713,8 +714,13 @@ def report(root: str = RESULTS, reps: int = 2000) -> str:
             parts += ["\n## Score against alpha (the paper's Fig. 3)\n\nB3C's RL coefficient alpha (Eq. 7; a higher alpha "
                       "weighs the critic more against behaviour cloning), on the seeds the sweep ran.\n\n",
                       alpha_table(sweep, table_2), f"\n![score against alpha, as the paper's Fig. 3]({figure_3(sweep, figures, plt)})\n"]
-        plt.close("all")
-    return "".join(parts), readme_table(table, improvement)
+    docs = {}
+    for family in ("b3c", "omiga"):
+        ran = any(case[0] == family for case in table)
+        curves = learning_curves(table, figures, plt, family, f"learning_curves_{family}.png") if ran else ""
+        docs[family] = algorithm_results(table, family, curves)
+    plt.close("all")
+    return "".join(parts), readme_table(table, improvement), docs
 
 
 MESSAGES_TEXT = """Each +CODA run's final actor (`results/<run>/actor.pt`) evaluated on its training seed's evaluation
@@ -732,6 +738,48 @@ ablation have only the output ablations (`-`: not measured).
 
 
 README_BEGIN, README_END = "<!-- results table: written by python results.py -->", "<!-- end of results table -->"
+DOCS_BEGIN, DOCS_END = "<!-- experiment results: written by python results.py -->", "<!-- end of experiment results -->"
+DOCS_PAGES = {"b3c": "docs/b3c_coda.md", "omiga": "docs/omiga_coda.md"}
+
+
+def algorithm_results(table: dict, family: str, curves: str) -> str:
+    """An algorithm's docs page section: the sweep commands, ours beside the paper per case, the cases where the
+    direction of the communication gain differs from the paper's, and its learning curves (the figure at curves,
+    a path from the repository's root)."""
+    import sweep
+
+    suites = [name for name in sweep.SUITES if any(spec.algorithm == family for spec in sweep.suite(name))]
+    lines = [f"Made with `python sweep.py --suite <suite>` for the suites {', '.join(f'`{n}`' for n in suites)}, then "
+             f"`python results.py`; the protocol (1e5 iterations, a tenth of the paper's 1e6; score = mean return of the "
+             f"last three evaluations; mean +- sample std over seeds, their number in brackets) and every other table "
+             f"are in [RESULTS.md](../RESULTS.md). The paper's values come from its own datasets, 1e6 iterations.", "",
+             f"| task-dataset | dataset mean | {LABELS[family]} | {LABELS[family + '_coda']} | paper: {LABELS[family]} | "
+             f"paper: {LABELS[family + '_coda']} |", "|---|---|---|---|---|---|"]
+    differ = []
+    for (task, dataset), columns in protocol_rows(table).items():
+        base, coda = columns.get(family, []), columns.get(f"{family}_coda", [])
+        if not base and not coda:
+            continue
+        paper = PAPER_TABLE_1.get((task, dataset))
+        cited = [f"{paper[COLUMNS.index(c)][0]:.1f} +- {paper[COLUMNS.index(c)][1]:.1f}" if paper else "-"
+                 for c in (family, family + "_coda")]
+        mean = dataset_mean_of(base + coda, "return_mean")
+        lines.append(f"| {task} {dataset} | {mean:.1f} | {fmt([r.score for r in base]) or 'not run'} | "
+                     f"{fmt([r.score for r in coda]) or 'not run'} | {cited[0]} | {cited[1]} |")
+        if base and coda and paper:
+            ours = np.mean([r.score for r in coda]) - np.mean([r.score for r in base])
+            theirs = paper[COLUMNS.index(family + "_coda")][0] - paper[COLUMNS.index(family)][0]
+            if np.sign(ours) != np.sign(theirs):
+                differ.append(f"{task} {dataset} (ours {ours:+.1f} over {min(len(base), len(coda))} seed(s), "
+                              f"the paper's {theirs:+.1f})")
+    if len(lines) == 4:  # the header only
+        return f"No run of {LABELS[family]} has finished yet.\n"
+    lines += ["", "Where communication's gain (with minus without, mean over seeds) has the other sign than the "
+                  "paper's: " + ("; ".join(differ) if differ else "none") + ". The case-by-case account is in "
+              "[results/analysis.md](../results/analysis.md).", "",
+              f"![learning curves of {LABELS[family]} and {LABELS[family + '_coda']}]"
+              f"(../{curves})"]  # the page is in docs/, the path from the repository's root
+    return "\n".join(lines) + "\n"
 
 
 def readme_table(table: dict, improvement: dict) -> str:
@@ -755,12 +803,12 @@ def readme_table(table: dict, improvement: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def with_readme_table(readme: str, table_text: str) -> str:
-    """The README with its generated block replaced."""
-    if README_BEGIN not in readme or README_END not in readme:
-        raise ValueError(f"README.md lacks the markers {README_BEGIN} and {README_END}")
-    head, rest = readme.split(README_BEGIN, 1)
-    return head + README_BEGIN + "\n" + table_text + rest[rest.index(README_END):]
+def with_block(page: str, text: str, begin: str = README_BEGIN, end: str = README_END, name: str = "README.md") -> str:
+    """A page with its generated block, between the markers begin and end, replaced by text."""
+    if begin not in page or end not in page:
+        raise ValueError(f"{name} lacks the markers {begin} and {end}")
+    head, rest = page.split(begin, 1)
+    return head + begin + "\n" + text + rest[rest.index(end):]
 
 
 @dataclass
@@ -776,15 +824,20 @@ if __name__ == "__main__":
     import tyro
 
     args = tyro.cli(Args)
-    readme_path = os.path.join(os.path.dirname(RESULTS), "README.md")
+    root = os.path.dirname(RESULTS)
     try:
-        text, table_text = report(reps=args.reps)
-        with open(readme_path) as f:
-            readme = with_readme_table(f.read(), table_text)
+        text, table_text, docs = report(reps=args.reps)
+        pages = {os.path.join(root, "RESULTS.md"): text}
+        with open(os.path.join(root, "README.md")) as f:
+            pages[os.path.join(root, "README.md")] = with_block(f.read(), table_text)
+        for family, page in DOCS_PAGES.items():
+            with open(os.path.join(root, page)) as f:
+                pages[os.path.join(root, page)] = with_block(f.read(), docs[family], DOCS_BEGIN, DOCS_END, page)
     except ValueError as error:  # a record that fails the checks: name the file and the row, write nothing
         raise SystemExit(f"error: {error}") from None
-    for path, content in ((os.path.join(os.path.dirname(RESULTS), "RESULTS.md"), text), (readme_path, readme)):
+    for path, content in pages.items():
         with open(f"{path}.tmp.{os.getpid()}", "w") as f:
             f.write(content)
         os.replace(f"{path}.tmp.{os.getpid()}", path)
-    print(f"wrote RESULTS.md, the results table of README.md and {os.path.join(RESULTS, 'figures')}/")
+    print(f"wrote RESULTS.md, the results blocks of README.md, {' and '.join(DOCS_PAGES.values())}, and "
+          f"{os.path.join(RESULTS, 'figures')}/")

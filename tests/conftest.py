@@ -16,6 +16,8 @@ import data  # noqa: E402
 import envs  # noqa: E402
 import mappo  # noqa: E402
 
+torch.set_num_threads(1)  # one thread per test process: `-n 2` runs two of them, one per core
+
 
 def write_policy(path, task, seed=0, hidden=16):
     """An untrained mappo.py policy snapshot, as the trainer writes it."""
@@ -58,6 +60,15 @@ def saved_rollout(policy_dir, tmp_path_factory, task, episodes, name):
 def tiny_hck1(policy_dir, tmp_path_factory):
     """A 4-episode hc-k1 dataset (4000 transitions) saved as .npz."""
     return saved_rollout(policy_dir, tmp_path_factory, "hc-k1", 4, "hc-k1-tiny.npz")
+
+
+@pytest.fixture(scope="session")
+def expert_hck1(tmp_path_factory):
+    """4 episodes (4000 transitions) of the shipped hc-k1 expert policy (mean return about 3400), as .npz."""
+    dataset = data.rollout("hc-k1", [os.path.join(data.POLICY_DIR, "hc-k1", "e.pt")], episodes=4, seed=0, progress=False)
+    path = str(tmp_path_factory.mktemp("datasets") / "hc-k1-expert.npz")
+    data.save(dataset, path)
+    return path
 
 
 @pytest.fixture(scope="session")

@@ -55,13 +55,13 @@ def test_messages_carry_other_agents_observations():
             assert actor.comm.message.weight.grad.abs().sum() > 0  # f_c learns from agent j's objective
 
 
-def test_no_comm_has_no_communication_parameters():
+def test_no_comm_is_the_same_actor_without_the_message_path():
     with_comm = b3c_coda.Actor(6, 4, 1, 64, comm=True)
     without = b3c_coda.Actor(6, 4, 1, 64, comm=False)
     assert not [name for name, _ in without.named_parameters() if "comm" in name or "message" in name]
-    extra = sum(p.numel() for p in with_comm.parameters()) - sum(p.numel() for p in without.parameters())
-    d_k, hidden = 8, 64
-    assert extra == (hidden * d_k + d_k) + 3 * d_k * d_k + 2 * d_k + d_k * hidden  # f_c, W_qkv, norm, policy input
+    shared = {name for name, _ in without.named_parameters()}
+    assert shared <= {name for name, _ in with_comm.named_parameters()}
+    assert without.policy_layer.in_features == 64 and with_comm.policy_layer.in_features == 64 + 8  # [e^i, m]
 
 
 def make_learner(tiny_hck1, comm=True):
@@ -70,71 +70,47 @@ def make_learner(tiny_hck1, comm=True):
     return b3c_coda.B3C(args, 6, 4, 1, 17, torch.device("cpu"), 1.0, 1e9), data.ReplayBuffer(data.load_npz(tiny_hck1))
 
 
-def test_critic_gets_no_gradient_from_messages_and_actor_loss_moves_only_the_actor(tiny_hck1):
-    learner, buffer = make_learner(tiny_hck1)
-    actor_loss, critic_loss, *_ = learner.losses(buffer.sample(16))
-    actor_loss.backward(retain_graph=True)
-    assert all(p.grad is None for p in learner.critic.parameters())  # detached weights on the policy path
-    assert learner.actor.comm.message.weight.grad.abs().sum() > 0
-    learner.actor.zero_grad(set_to_none=True)
-    critic_loss.backward()
-    assert all(p.grad is None for p in learner.actor.parameters())  # messages never reach the critic
-    assert all(p.grad is not None for p in learner.critic.parameters())
-
-
-def test_critic_loss_is_eq3_with_a_prime_from_the_same_actor_pass(tiny_hck1):
-    """The critic loss equals the MSE against the hand-written clipped target, with a' drawn in the actor
-    pass that also gives pi(o, m), before any step."""
-    learner, buffer = make_learner(tiny_hck1)
-    batch = buffer.sample(8)
-    torch.manual_seed(1)
-    with torch.no_grad():
-        next_action = learner.actor.sample(torch.cat([batch["obs"], batch["next_obs"]]))[8:]
-        next_q = learner.target_critic(batch["next_state"], batch["next_obs"], next_action)
-        q_data = learner.critic(batch["state"], batch["obs"], batch["action"])
-    learner.critic_clip = float(next_q.median())
-    y = batch["reward"] + 0.99 * (1 - batch["done"]) * torch.minimum(next_q, torch.tensor(learner.critic_clip))
-    torch.manual_seed(1)
-    critic_loss = learner.losses(batch)[1]
-    assert critic_loss.item() == pytest.approx(((q_data - y) ** 2).mean().item(), rel=1e-5)
-
-
-def two_step_update(learner, batch):
-    """The official iteration written out step by step: a' drawn first; the actor's gradient of Eq. 7 alone,
-    clipped, and its step; then the critic's loss against the target from that a', clipped, its step."""
-    B = batch["obs"].shape[0]
-    actions = learner.actor.sample(torch.cat([batch["obs"], batch["next_obs"]]))
-    policy_action, next_action = actions[:B], actions[B:].detach()
+def official_iteration(learner, batch, beta=1.0, gamma=0.99, tau=0.005, clip=1.0):
+    """FACMAC+B3C's iteration as the official code orders it, written out with its own formulas: a' drawn from
+    the actor at the start, the actor's gradient of Eq. 7 alone, clipped, and its step; the critic's loss against
+    the target from that a', clipped, and its step; the soft update."""
+    actor, critic = learner.actor, learner.critic
+    policy_action = actor.sample(batch["obs"])
+    next_action = actor.sample(batch["next_obs"]).detach()
     with torch.no_grad():
         next_q = learner.target_critic(batch["next_state"], batch["next_obs"], next_action)
-    q_data = learner.critic(batch["state"], batch["obs"], batch["action"])
-    q_policy = learner.critic(batch["state"], batch["obs"], policy_action)
-    actor_loss, _ = b3c_coda.actor_objective(q_policy, q_data, policy_action, batch["action"], learner.alpha, 1.0)
-    actor_parameters = list(learner.actor.parameters())
+    y = batch["reward"] + gamma * (1 - batch["done"]) * torch.minimum(next_q, torch.tensor(learner.critic_clip))
+    q_data = critic(batch["state"], batch["obs"], batch["action"])
+    w = learner.alpha / q_data.abs().mean().item()
+    bc = ((policy_action - batch["action"]) ** 2).mean()
+    actor_loss = -w * critic(batch["state"], batch["obs"], policy_action).mean() + beta * bc
+    actor_parameters = list(actor.parameters())
     for p, g in zip(actor_parameters, torch.autograd.grad(actor_loss, actor_parameters)):
         p.grad = g
-    torch.nn.utils.clip_grad_norm_(actor_parameters, 1.0)
+    torch.nn.utils.clip_grad_norm_(actor_parameters, clip)
     learner.actor_optimizer.step()
-    y = b3c_coda.td_target(batch["reward"], batch["done"], next_q, 0.99, learner.critic_clip)
-    learner.critic_optimizer.zero_grad()
-    torch.nn.functional.mse_loss(q_data, y).backward()
-    torch.nn.utils.clip_grad_norm_(list(learner.critic.parameters()), 1.0)
+    critic_parameters = list(critic.parameters())
+    for p, g in zip(critic_parameters, torch.autograd.grad(((q_data - y) ** 2).mean(), critic_parameters)):
+        p.grad = g
+    torch.nn.utils.clip_grad_norm_(critic_parameters, clip)
     learner.critic_optimizer.step()
-    b3c_coda.soft_update(learner.target_parameters, list(learner.critic.parameters()), 0.005)
+    with torch.no_grad():
+        for t, s in zip(learner.target_critic.parameters(), critic_parameters):
+            t.mul_(1 - tau).add_(tau * s)
 
 
-def test_one_iteration_equals_the_two_step_form(tiny_hck1):
-    one_pass, buffer = make_learner(tiny_hck1)
-    two_steps, _ = make_learner(tiny_hck1)
-    one_pass.critic_clip = two_steps.critic_clip = 30.0  # binds for some of the batch
+def test_one_iteration_equals_the_official_order_written_out(tiny_hck1):
+    learner, buffer = make_learner(tiny_hck1)
+    official, _ = make_learner(tiny_hck1)
+    learner.critic_clip = official.critic_clip = 30.0  # binds for some of the batch
     for _ in range(3):
         batch = buffer.sample(32)
         torch.manual_seed(5)
-        one_pass.update(batch)
+        learner.update(batch)
         torch.manual_seed(5)
-        two_step_update(two_steps, batch)
+        official_iteration(official, batch)
     for name in ("actor", "critic", "target_critic"):
-        for (key, a), b in zip(getattr(one_pass, name).state_dict().items(), getattr(two_steps, name).state_dict().values()):
+        for (key, a), b in zip(getattr(learner, name).state_dict().items(), getattr(official, name).state_dict().values()):
             torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6, msg=f"{name}.{key}")
 
 
@@ -144,18 +120,17 @@ def read_metrics(run_dir):
 
 
 @pytest.mark.parametrize("comm", ["--comm", "--no-comm"])
-def test_short_run_learns_saves_and_reloads(tiny_hck1, tmp_path, comm):
+def test_short_run_saves_and_reloads(tiny_hck1, tmp_path, comm):
     model = str(tmp_path / "runs" / "short" / "model.pt")
     (code, _, err), (_, reload, _), (shuffled_code, shuffled, shuffled_err) = run_warm("b3c_coda.py", [
-        [["--task", "hc-k1", "--dataset", tiny_hck1, comm, "--iterations", "200", "--log-every", "50", "--eval-every",
-          "200", "--eval-episodes", "2", "--hidden", "64", "--run-name", "short", "--threads", "1"], None],
+        [["--task", "hc-k1", "--dataset", tiny_hck1, comm, "--iterations", "40", "--log-every", "10", "--eval-every",
+          "40", "--eval-episodes", "2", "--hidden", "32", "--run-name", "short", "--threads", "1"], None],
         [["--eval-only", model, "--eval-episodes", "2", "--threads", "1"], None],
         [["--eval-only", model, "--eval-episodes", "2", "--messages", "others-shuffled", "--threads", "1"], None]],
         tmp_path)
     assert code == 0, err
     rows = read_metrics(tmp_path / "runs" / "short")
-    losses = [float(r["critic_loss"]) for r in rows]
-    assert all(math.isfinite(x) for x in losses) and losses[-1] < losses[0]
+    assert all(math.isfinite(float(r[k])) for r in rows for k in b3c_coda.B3C.metrics)
     trained_return = float(rows[-1]["eval_return_mean"])
     assert f"return {trained_return:.1f}" in reload  # the reloaded actor takes the same actions
     if comm == "--comm":

@@ -135,7 +135,7 @@ def test_omiga_hdf5(tmp_path, form):
     d = data.load("hc", path)
     np.testing.assert_allclose(d.state, state, rtol=1e-5, atol=1e-5)  # the raw state, recovered from z-scores
     assert d.obs.shape == ((30, 6, 23) if form == "published" else (30, 6, 17))
-    assert d.info.get("obs_transform") == ("omiga" if form == "published" else None)
+    assert d.info.get("obs_convention", "raw") == ("omiga" if form == "published" else "raw")
     # as the official loader reads them: a row with d = 1 is its episode's final row, the transition into it
     # is terminal, and the next row starts the next episode
     assert list(d.transitions) == list(range(9)) + list(range(10, 29))
@@ -151,7 +151,7 @@ def test_raw_state_inverts_the_omiga_observation():
 def test_omiga_convention_on_our_datasets(cached):
     d = data.load("hop", "e", episodes=2)
     converted = data.with_omiga_obs(d, "hop")
-    assert converted.info["obs_transform"] == "omiga" and converted.obs.shape[1:] == (3, 14)
+    assert converted.info["obs_convention"] == "omiga" and converted.obs.shape[1:] == (3, 14)
     np.testing.assert_array_equal(converted.obs, data.omiga_obs(d.state, 3))
     np.testing.assert_array_equal(converted.state, d.state)
     with pytest.raises(ValueError, match="fully observable tasks"):

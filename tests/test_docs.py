@@ -1,5 +1,5 @@
-"""Every relative link in the repository's Markdown files resolves: the file exists, and so does the heading
-an anchor names."""
+"""The Markdown files: every relative link resolves (the file exists, and so does the heading an anchor names),
+and the hyperparameter page says what the code applies."""
 
 import glob
 import os
@@ -37,3 +37,25 @@ def test_every_relative_link_resolves():
             elif anchor and resolved.endswith(".md") and anchor not in anchors(resolved):
                 broken.append(f"{os.path.relpath(path, ROOT)}: {target} (no such heading)")
     assert markdown_files() and not broken, "\n".join(broken)
+
+
+def test_the_hyperparameter_page_is_table_2_as_the_code_applies_it():
+    """docs/hyperparameters.md lists every (task, dataset) of b3c_coda.PAPER_ALPHA_M with its alpha and M, and
+    the shared defaults it names are the scripts' defaults."""
+    import b3c_coda
+    import omiga_coda
+
+    with open(os.path.join(ROOT, "docs", "hyperparameters.md")) as f:
+        text = f.read()
+    rows = re.findall(r"^\| `([\w.*-]+)` \| `([\w-]+)` \| ([\d.]+) \| ([\d.]+) \|$", text, flags=re.M)
+    listed = {("pp" if task == "pp-*" else task, dataset): (float(alpha), float(m)) for task, dataset, alpha, m in rows}
+    expected = {(family, dataset): (float(a), float(m)) for family, datasets in b3c_coda.PAPER_ALPHA_M.items()
+                for dataset, (a, m) in datasets.items()}
+    assert listed == expected
+    defaults = dict(re.findall(r"^\| `--([\w-]+)` \| ([\d.e-]+)", text, flags=re.M))
+    for module in (b3c_coda, omiga_coda):
+        for name in ("batch-size", "learning-rate", "gamma", "tau", "grad-clip", "hidden", "message-dim", "heads"):
+            assert float(defaults[name]) == float(getattr(module.Args(), name.replace("-", "_"))), name
+    for module, names in ((b3c_coda, ("beta", "mixer-embed")), (omiga_coda, ("alpha", "action-eps", "mixer-hidden"))):
+        for name in names:
+            assert float(defaults[name]) == float(getattr(module.Args(), name.replace("-", "_"))), name

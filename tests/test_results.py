@@ -65,7 +65,7 @@ def test_score_is_the_mean_of_the_last_three_evaluations(study):
 
 
 def test_report_tables_and_aggregates(study):
-    text, readme = results.report(str(study), reps=400)
+    text, readme, _ = results.report(str(study), reps=400)
     coda = [(3000 + 3000 + 3000 + 30 * s) / 3 for s in range(3)]
     mean, std = sum(coda) / 3, (sum((c - sum(coda) / 3) ** 2 for c in coda) / 2) ** 0.5  # the sample std
     row = next(line for line in text.splitlines() if line.startswith("| hc-k1 e-m2 | 1000.0 / 2000.0 |"))
@@ -95,7 +95,7 @@ def test_aggregates_take_the_largest_block_of_cases_by_seeds(study):
     """A case with one seed of each variant must not cut the other cases down to one seed each."""
     write_run(study, "b3c__sw-k0__e-m2__0", "sw-k0", "e-m2", 0, [100, 200, 300], False)
     write_run(study, "b3c_coda__sw-k0__e-m2__0", "sw-k0", "e-m2", 0, [100, 200, 50], True)
-    text, _ = results.report(str(study), reps=400)
+    text, _, _ = results.report(str(study), reps=400)
     assert "| partial | B3C+CODA | 2 x 3 |" in text  # 2 cases x 3 seeds hold more scores than 3 x 1
     assert "| partial, X = B3C | 1.000 [1.000, 1.000] | 2 x 3 | 6 of 7 |" in text  # sw-k0, where CODA loses, left out
     assert "a rank correlation needs 3 with CVs and gains that are not all equal" in text  # every CV here is 0.3
@@ -105,7 +105,7 @@ def test_a_row_whose_runs_saw_different_rollouts_lists_each_dataset(study):
     """Seed 3 trained on a rebuild of the dataset (another CPU): the row names both datasets, and the run is
     normalised by its own dataset's mean."""
     write_run(study, "b3c__hc-k1__e__3", "hc-k1", "e", 3, [100, 200, 300], False, dataset_mean=800.0)
-    text, _ = results.report(str(study), reps=400)
+    text, _, _ = results.report(str(study), reps=400)
     assert any(line.startswith("| hc-k1 e | 800.0 / 2000.0 or 1000.0 / 2000.0 |") for line in text.splitlines())
     assert any(line.startswith("| hc-k1 e-m2 | 1000.0 / 2000.0 |") for line in text.splitlines())
     assert results.read_run(str(study / "b3c__hc-k1__e__3")).normalised == pytest.approx(200 / 800)
@@ -134,6 +134,16 @@ def test_the_readme_results_table_is_what_results_holds():
     assert block.startswith("\n" + expected) and "probability of improvement P(B3C+CODA > B3C)" in block
 
 
+def test_each_algorithm_page_shows_what_results_holds():
+    """docs/b3c_coda.md and docs/omiga_coda.md end in results.py's section, from the committed results/."""
+    table = results.by_case(results.read_runs())
+    for family, page in results.DOCS_PAGES.items():
+        with open(os.path.join(os.path.dirname(results.RESULTS), page)) as f:
+            block = f.read().split(results.DOCS_BEGIN)[1].split(results.DOCS_END)[0]
+        assert block == "\n" + results.algorithm_results(table, family, f"results/figures/learning_curves_{family}.png")
+        assert "| hc-k1 e |" in block  # both algorithms have run it
+
+
 def test_the_report_runs_without_torch_or_mujoco(study):
     """results.py reads records only: it never imports the training code, torch or MuJoCo."""
     code = (f"import sys; sys.path.insert(0, {os.path.dirname(results.RESULTS)!r}); import results; "
@@ -148,6 +158,6 @@ def test_the_alpha_sweep_compares_every_alpha_on_the_seeds_it_ran(study):
     """Seeds 0 and 1 ran at Table 2's alpha (4 on hc-k1 m2), only seed 0 at alpha 8: the Table 2 cell is seed 0's."""
     write_run(study, "b3c__hc-k1__m2__0", "hc-k1", "m2", 0, [10, 20, 30], False)
     write_run(study, "b3c__hc-k1__m2__1", "hc-k1", "m2", 1, [100, 200, 300], False)
-    text, _ = results.report(str(study), reps=400)
+    text, _, _ = results.report(str(study), reps=400)
     assert "| hc-k1 m2 | 4 (Table 2) | 20.0 (1) |  |" in text
     assert "| hc-k1 m2 | 8 | 2.0 (1) |  |" in text

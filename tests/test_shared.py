@@ -14,6 +14,7 @@ import torch
 from conftest import write_omiga
 
 import b3c_coda
+import data
 import omiga_coda
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -32,6 +33,22 @@ def test_the_main_loop_and_everything_below_it_is_the_same_code():
         source = inspect.getsource(module)
         tails.append(source[source.index("def train(args: Args):"):])
     assert tails[0] == tails[1]
+
+
+@pytest.mark.parametrize("module", [b3c_coda, omiga_coda], ids=["b3c", "omiga"])
+@pytest.mark.parametrize("comm", [True, False], ids=["comm", "no-comm"])
+def test_500_iterations_on_expert_data_learn_to_run(expert_hck1, module, comm):
+    """From an untrained actor, whose cheetah barely moves (a return near 0), 500 iterations on 4 expert episodes
+    bring the deterministic return far above it, with and without communication: the algorithm learns."""
+    torch.manual_seed(0)
+    args = module.Args(task="hc-k1", dataset=expert_hck1, comm=comm, hidden=64)
+    buffer = data.ReplayBuffer(data.load("hc-k1", expert_hck1), seed=0)
+    learner, _ = module.make_learner(args, 6, 4, 1, 17, torch.device("cpu"), buffer)
+    untrained, _ = module.evaluate(learner.actor, "hc-k1", 2, 0, torch.device("cpu"))
+    for _ in range(500):
+        learner.update(buffer.sample(128))
+    trained, _ = module.evaluate(learner.actor, "hc-k1", 2, 0, torch.device("cpu"))
+    assert trained > untrained + 0.25 * buffer.return_mean, (untrained, trained, buffer.return_mean)  # 0.25 x 3400
 
 
 def run(script, *args, cwd):
@@ -73,7 +90,7 @@ def test_trains_on_a_published_omiga_file(tmp_path, script):
                  "--eval-every", "20", "--eval-episodes", "1", "--hidden", "32", "--run-name", "p", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert "eval return" in result.stdout
-    assert torch.load(tmp_path / "runs" / "p" / "model.pt", weights_only=True)["obs_transform"] == "omiga"
+    assert torch.load(tmp_path / "runs" / "p" / "model.pt", weights_only=True)["obs_convention"] == "omiga"
     # the mixer sees what the official code's sees: agent 0's vector (B3C) or all six side by side (OMIGA), 23 each
     learner = torch.load(tmp_path / "runs" / "p" / "checkpoint.pt", weights_only=True)["learner"]
     mixer_in = learner["critic"]["hyper_b1.weight"].shape[1] if script == "b3c_coda.py" else \
@@ -86,7 +103,7 @@ def test_trains_on_a_published_omiga_file(tmp_path, script):
 def received(actor, obs, messages, seed=0):
     """What the policy layer gets from the communication module under a message ablation."""
     got = []
-    handle = actor.trunk.register_forward_pre_hook(lambda module, inputs: got.append(inputs[0][..., -8:]))  # [e, m]
+    handle = actor.policy_layer.register_forward_pre_hook(lambda module, inputs: got.append(inputs[0][..., -8:]))  # [e, m]
     hook = b3c_coda.replace_received_messages(actor, messages, torch.Generator().manual_seed(seed))
     actor.act(obs)
     handle.remove()

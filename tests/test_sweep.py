@@ -14,13 +14,21 @@ import sweep
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def test_suites_have_the_documented_runs():
-    tier1, tier2, tier3 = sweep.suite("tier1"), sweep.suite("tier2"), sweep.suite("tier3")
-    assert len(tier1) == 24 and len(tier2) == 24 and len(tier3) == 16
-    names = {s.name for s in tier1 + tier2 + tier3}
-    assert "b3c_coda__hc-k1__e-m2__2" in names and "omiga__hop__mr__0" in names
+def test_every_suite_compares_like_with_like():
+    """Every run name is unique, and every case of every suite runs both variants on the same seeds."""
+    for name in sweep.SUITES:
+        specs = sweep.suite(name)
+        assert len({s.name for s in specs}) == len(specs), name
+        variants = {}
+        for s in specs:
+            variants.setdefault((s.algorithm, s.task, s.dataset, s.alpha, s.obs_convention, s.iterations), set()).add(
+                (s.comm, s.seed))
+        for case, runs in variants.items():
+            seeds = {seed for _, seed in runs}
+            assert runs == {(comm, seed) for comm in (True, False) for seed in seeds}, (name, case)
+    names = {s.name for s in sweep.suite("tier1") + sweep.suite("tier2") + sweep.suite("tier3")}
     assert "b3c__hc-k1__m2__0__alpha8.0" in names and "b3c__hc-k1__m2__0" in names  # Table 2's alpha: no suffix
-    pp = next(s for s in tier2 if s.task == "pp-0.5")
+    pp = next(s for s in sweep.suite("tier2") if s.task == "pp-0.5")
     assert "--time-limits-terminal" in pp.command(100, 10)  # the paper's convention on predator-prey
     with pytest.raises(ValueError, match="unknown suite 'tier9'"):
         sweep.suite("tier9")
@@ -31,10 +39,15 @@ def test_suites_have_the_documented_runs():
 
 
 def test_the_study_suites_cover_the_cases_the_paper_claims_about():
-    omiga = {(s.task, s.dataset) for s in sweep.suite("omiga-full")}
-    assert len(omiga) == 11 and ("hop", "mr") not in omiga and all(s.algorithm == "omiga" for s in sweep.suite("omiga-full"))
-    partial = {(s.task, s.dataset) for s in sweep.suite("b3c-partial")} | sweep.PARTIAL_CASES_RUN
-    assert len(partial) == 18  # with the cases tier 1 and 2 ran, every partially observable MuJoCo case
+    import results
+
+    full = {case for case in results.PAPER_TABLE_1 if case[0] in results.FULLY_OBSERVABLE}
+    partial = {case for case in results.PAPER_TABLE_1 if case[0] not in results.FULLY_OBSERVABLE + ("pp-0.5",)}
+    omiga = {(s.task, s.dataset) for s in sweep.suite("omiga-full") + sweep.suite("tier2") if s.algorithm == "omiga"}
+    assert omiga == full  # with tier 2's hop mr, every fully observable case of Table 1
+    b3c = {(s.task, s.dataset) for name in ("tier1", "tier2", "tier3", "b3c-partial") for s in sweep.suite(name)
+           if s.algorithm == "b3c" and s.task not in results.FULLY_OBSERVABLE + ("pp-0.5",)}
+    assert b3c == partial  # every partially observable MuJoCo case of Table 1
     long = sweep.suite("headline-1e6")
     assert {s.name for s in long} == {"b3c_coda__hc-k1__e-m2__0__iterations1000000", "b3c__hc-k1__e-m2__0__iterations1000000"}
     assert "1000000" in long[0].command(100_000, 10_000) and "50000" in long[0].command(100_000, 10_000)
