@@ -1,4 +1,7 @@
-"""FACMAC+B3C with CODA's attentional communication (Kim & Sycara 2025; CODA section 3.2), one file.
+"""FACMAC+B3C with CODA's attentional communication, one file (MIT licence). Docs: docs/b3c_coda.md.
+Papers: CODA, "Learning Communication in Offline Multi-Agent Reinforcement Learning" (section 3.2); B3C, Kim &
+Sycara 2025, https://arxiv.org/abs/2501.18138; FACMAC, Peng et al. 2021. Official code of B3C:
+https://github.com/wjkim1202/B3C_OfflineMARL.
 
     python b3c_coda.py --task hc-k1 --dataset e-m2             # FACMAC+B3C+CODA
     python b3c_coda.py --task hc-k1 --dataset e-m2 --no-comm   # FACMAC+B3C, everything else identical
@@ -48,6 +51,8 @@ class Args:
     """seed of the network initialisation, the batch sampling and the evaluation environments"""
     device: str = "auto"
     """cpu, cuda, or auto (cuda when available)"""
+    torch_deterministic: bool = True
+    """sets torch.backends.cudnn.deterministic (as CleanRL); the CPU path is deterministic either way"""
     threads: int = 0
     """torch CPU threads (0: torch's default, one per core)"""
     run_name: str = ""
@@ -740,6 +745,7 @@ def benchmark(args, iterations=300):
 
 if __name__ == "__main__":
     args = tyro.cli(Args)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     if args.eval_only:  # the task and network come from the saved model

@@ -1,4 +1,7 @@
-"""OMIGA with CODA's attentional communication (Wang et al. 2023; CODA section 3.2), one file.
+"""OMIGA with CODA's attentional communication, one file (MIT licence). Docs: docs/omiga_coda.md.
+Papers: CODA, "Learning Communication in Offline Multi-Agent Reinforcement Learning" (section 3.2); OMIGA, Wang
+et al., "Offline Multi-Agent Reinforcement Learning with Implicit Global-to-Local Value Regularization", NeurIPS
+2023. Official code of OMIGA: https://github.com/ZhengYinan-AIR/OMIGA.
 
     python omiga_coda.py --task hop --dataset mr             # OMIGA+CODA
     python omiga_coda.py --task hop --dataset mr --no-comm   # OMIGA, everything else identical
@@ -49,6 +52,8 @@ class Args:
     """seed of the network initialisation, the batch sampling and the evaluation environments"""
     device: str = "auto"
     """cpu, cuda, or auto (cuda when available)"""
+    torch_deterministic: bool = True
+    """sets torch.backends.cudnn.deterministic (as CleanRL); the CPU path is deterministic either way"""
     threads: int = 0
     """torch CPU threads (0: torch's default, one per core)"""
     run_name: str = ""
@@ -756,6 +761,7 @@ def benchmark(args, iterations=300):
 
 if __name__ == "__main__":
     args = tyro.cli(Args)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     if args.eval_only:  # the task and network come from the saved model
