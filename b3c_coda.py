@@ -453,6 +453,14 @@ def train(args: Args):
                       "".join(f"| {k} | {v} |\n" for k, v in asdict(args).items()))
     write_text_atomic(os.path.join(run_dir, "dataset.json"), json.dumps(dataset_card, indent=1))
     start_run_record(os.path.join(run_dir, "run.json"), args, in_effect, dataset_card, start_iteration)
+    # TensorBoard (`tensorboard --logdir runs`): the rows of metrics.csv; a resumed run drops the events past its
+    # checkpoint (purge_step), which it writes again
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(run_dir, purge_step=start_iteration + 1 if start_iteration else None)
+    if not start_iteration:  # the arguments as a table, as CleanRL writes them
+        table = "".join(f"|{k}|{v}|\n" for k, v in asdict(args).items())
+        writer.add_text("hyperparameters", f"|param|value|\n|-|-|\n{table}")
 
     start_time, window_start, window, totals = time.time() - seconds_before, time.time(), 0, {}
     checkpoint_iteration = start_iteration
@@ -478,6 +486,13 @@ def train(args: Args):
         rows.append([iteration, round(time.time() - start_time, 1), *(means[k] for k in learner.metrics), *evaluation,
                      round(speed, 1)])
         write_rows_atomic(metrics_path, rows)
+        for name in learner.metrics:
+            writer.add_scalar(f"{'values' if name.startswith('q_') else 'losses'}/{name}", means[name], iteration)
+        writer.add_scalar("charts/SPS", speed, iteration)
+        if evaluating:
+            writer.add_scalar("eval/return", evaluation[0], iteration)
+            writer.add_scalar("eval/normalized_score", evaluation[2], iteration)
+        writer.flush()  # before the checkpoint: a resume never loses an event of a row it keeps
         if evaluating and args.save_model:
             save_model(os.path.join(run_dir, "model.pt"), learner.actor, args, N, obs_dim, act_dim, obs_convention,
                        buffer.return_mean, iteration)
@@ -487,6 +502,7 @@ def train(args: Args):
                      "seconds": time.time() - start_time}, checkpoint_path)  # a stop loses at most --log-every
         checkpoint_iteration = iteration
         totals, window, window_start = {}, 0, time.time()
+    writer.close()
     finish_run_record(run_dir, time.time() - start_time)
 
 

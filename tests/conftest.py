@@ -87,7 +87,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 WARM_RUNNER = """
 import json, os, runpy, sys, traceback
 sys.path.insert(0, sys.argv[1])
-import torch, torch._dynamo, data, envs  # torch._dynamo: what an Adam optimiser imports, seconds on its own
+import torch, torch._dynamo, torch.utils.tensorboard, data, envs  # what a run imports, seconds on their own
 script, jobs = sys.argv[2], json.loads(sys.argv[3])
 
 def child(i, argv, kill_after):

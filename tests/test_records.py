@@ -62,8 +62,29 @@ def test_a_kill_after_any_write_then_resume_gives_the_uninterrupted_record(tiny_
         assert torch.load(run_dir / "checkpoint.pt", weights_only=True)["iteration"] == 40
         assert json.load(open(run_dir / "run.json"))["finished"]  # also where the kill came before it was marked
         assert len(results.read_metrics(str(run_dir / "metrics.csv"), 40, 20)) == 2
+        tensorboard_matches_metrics(run_dir)  # no step twice, none missing, after any kill
     for (file, count), (_, out, _) in zip(kill_points, resumed):
         assert ("is finished: its checkpoint is at iteration 40" in out) == ((file, count) == ("checkpoint.pt", 4))
+
+
+def tensorboard_matches_metrics(run_dir):
+    """The run's TensorBoard events, read back as TensorBoard reads them (purged steps dropped), hold every row of
+    metrics.csv once: each loss under losses/ or values/, and each evaluation under eval/."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run_dir)).Reload()
+    with open(run_dir / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    tags = {name: f"{'values' if name.startswith('q_') else 'losses'}/{name}" for name in rows[0]
+            if name not in ("iteration", "seconds", "eval_return_mean", "eval_return_std", "normalized_score",
+                            "iterations_per_second")}
+    tags |= {"eval_return_mean": "eval/return", "normalized_score": "eval/normalized_score"}
+    for column, tag in tags.items():
+        logged = [(e.step, e.value) for e in events.Scalars(tag)]
+        expected = [(int(r["iteration"]), float(r[column])) for r in rows if r[column]]
+        assert [s for s, _ in logged] == [s for s, _ in expected], (run_dir, tag)
+        assert [v for _, v in logged] == pytest.approx([v for _, v in expected], rel=1e-5, abs=1e-6), (run_dir, tag)
+    assert "hyperparameters/text_summary" in events.Tags()["tensors"]
 
 
 def train(*args, cwd, script="b3c_coda.py", **kw):
