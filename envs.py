@@ -380,6 +380,16 @@ def parse_task(task: str):
                      f"the general forms are {TASK_PATTERNS} with robot in {sorted(ROBOTS)}")
 
 
+def agent_names(task: str) -> list[str]:
+    """A name for each agent: the joints it drives (MaMuJoCo), or predator 1, 2, 3."""
+    kind, *rest = parse_task(task)
+    if kind == "pp":
+        return [f"predator {i + 1}" for i in range(PredatorPrey.n_agents)]
+    part = {"b": "back ", "f": "front "}  # HalfCheetah's bthigh is the back thigh
+    return [", ".join(part[name[0]] + name[1:] if rest[0] == "hc" else name.removesuffix("_joint") for name in agent)
+            for agent in ROBOTS[rest[0]].agents]
+
+
 def evaluation_seed(seed: int) -> np.random.SeedSequence:
     """The seed of the evaluation environments of training seed `seed`. Dataset rollouts seed their
     environments with plain integers; a spawn key puts evaluation in a namespace no integer reaches, so

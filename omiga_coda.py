@@ -71,6 +71,9 @@ class Args:
     of the communication module (own message included) of another environment, or its mean"""
     eval_output: str = ""
     """with --eval-only: also write the evaluation (return mean and std, episodes, messages) to this JSON file"""
+    attention_map: str = ""
+    """with --eval-only on a CODA actor: draw to this PNG the mean attention weight each agent puts on each agent's
+    message over the evaluation (Eq. 5's softmax, own messages), and each agent's attention entropy"""
     benchmark: bool = False
     """time the update alone (sampling + one training iteration) at the task's sizes on random data, and exit"""
 
@@ -360,12 +363,27 @@ def replace_received_messages(actor, messages: str, generator: torch.Generator):
     return actor.comm.register_forward_hook(replace)
 
 
-def evaluate(actor, task, episodes, seed, device, obs_convention="raw", messages="own"):
+def attention_weights(comm, encoding: torch.Tensor) -> torch.Tensor:
+    """Eq. 5's softmax(Q K^T / sqrt(d_k)) for the agents' own messages: (E, N receivers, N senders), averaged over
+    the heads; row i is what agent i listens to."""
+    c = comm.message(encoding)
+    E, N, d_k = c.shape
+    heads, width = comm.heads, d_k // comm.heads
+    W_q, W_k, _ = comm.query_key_value.weight.split(d_k)
+    q, k = ((c @ W.T).view(E, N, heads, width).transpose(1, 2) for W in (W_q, W_k))  # (E, heads, N, width)
+    return (q @ k.transpose(-1, -2) / math.sqrt(width)).softmax(-1).mean(1)
+
+
+def evaluate(actor, task, episodes, seed, device, obs_convention="raw", messages="own", attention=None):
     """Mean and std of the deterministic return over `episodes` episodes run in parallel; one forward
     pass per step for all environments and agents, messages exchanged every step. The environments are
     seeded apart from every dataset rollout (envs.evaluation_seed). `obs_convention`: the one the actor was
-    trained in; `messages`: what the agents hear (replace_received_messages; "own" as trained)."""
+    trained in; `messages`: what the agents hear (replace_received_messages; "own" as trained). A list as
+    `attention` receives, every step, the attention weights of the episodes still running (attention_weights)."""
     hook = replace_received_messages(actor, messages, torch.Generator(device).manual_seed(seed))
+    encodings = []  # what the communication module gets each step, for the attention weights
+    recorder = None if attention is None else actor.comm.register_forward_pre_hook(
+        lambda module, inputs: encodings.append(inputs[0]))
     env = envs.make(task, episodes, seed=envs.evaluation_seed(seed))
     obs, state = env.reset()
     returns, done = np.zeros(episodes), np.zeros(episodes, bool)
@@ -374,12 +392,15 @@ def evaluate(actor, task, episodes, seed, device, obs_convention="raw", messages
             obs = data.omiga_obs(state, env.n_agents)
         with torch.no_grad():
             action = actor.act(torch.as_tensor(obs, device=device)).cpu().numpy()
+            if attention is not None:
+                attention.append(attention_weights(actor.comm, encodings.pop())[torch.as_tensor(~done)].cpu())
         obs, state, reward, terminated, truncated, _ = env.step(action)
         returns += reward * ~done
         done |= terminated | truncated
     env.close()
-    if hook is not None:
-        hook.remove()
+    for handle in (hook, recorder):
+        if handle is not None:
+            handle.remove()
     return float(returns.mean()), float(returns.std())
 
 
@@ -528,12 +549,22 @@ def evaluate_saved_model(args: Args):
     actor, saved = load_model(args.eval_only, device)
     task = saved["args"]["task"]
     episodes = evaluation_episodes(args.eval_episodes, task)
+    if args.attention_map and actor.comm is None:
+        raise SystemExit(f"error: --attention-map: {args.eval_only} does not communicate (trained with --no-comm)")
+    attention = [] if args.attention_map else None
     try:  # an actor trained with --no-comm has no messages to replace
-        mean, std = evaluate(actor, task, episodes, args.seed, device, saved["obs_convention"], args.messages)
+        mean, std = evaluate(actor, task, episodes, args.seed, device, saved["obs_convention"], args.messages,
+                             attention)
     except ValueError as error:
         raise SystemExit(f"error: {error}") from None
     print(f"{args.eval_only} ({task}, messages {args.messages}): return {mean:.1f} +- {std:.1f} over {episodes} "
           f"episodes, normalised score {mean / saved['dataset_return_mean']:.3f}")
+    if args.attention_map:
+        weights = torch.cat(attention)  # (steps x episodes running, N, N)
+        entropy = -(weights * weights.clamp_min(1e-12).log()).sum(-1).mean(0)  # per receiving agent, in nats
+        draw_attention_map(args.attention_map, weights.mean(0).numpy(), entropy.numpy(), envs.agent_names(task),
+                           f"{os.path.basename(os.path.dirname(os.path.abspath(args.eval_only)))}: {episodes} episodes")
+        print(f"wrote {args.attention_map}: mean attention weights (rows: who listens) and attention entropy")
     if args.eval_output:
         write_text_atomic(args.eval_output, json.dumps({
             "model": args.eval_only, "task": task, "messages": args.messages, "episodes": episodes, "seed": args.seed,
@@ -547,7 +578,7 @@ def evaluate_saved_model(args: Args):
 SCRIPTS = ("b3c_coda.py", "omiga_coda.py")
 # arguments a resumed run may change: they do not change what it computes
 CHANGEABLE_ON_RESUME = ("iterations", "threads", "device", "resume", "run_name", "log_every", "save_model",
-                        "eval_only", "messages", "eval_output", "benchmark")
+                        "eval_only", "messages", "eval_output", "attention_map", "benchmark")
 
 
 def common_argument_problems(args) -> list[str]:
@@ -733,6 +764,37 @@ def load_model(path: str, device: torch.device):
     actor = Actor(saved["n_agents"], saved["obs_dim"], saved["act_dim"], a.hidden, a.comm, a.message_dim, a.heads)
     actor.load_state_dict(saved["actor"])
     return actor.to(device).eval(), saved
+
+
+def draw_attention_map(path: str, weights: np.ndarray, entropy: np.ndarray, names: list[str], title: str):
+    """An N x N heatmap of the mean attention weights (row i: how agent i spreads its attention over the senders)
+    beside each agent's attention entropy, against log N for attention spread evenly."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    N = len(names)
+    fig, (left, right) = plt.subplots(1, 2, figsize=(4 + 0.7 * N, 1.5 + 0.55 * N), width_ratios=(N, 2.5))
+    image = left.imshow(weights, vmin=0, vmax=1, cmap="viridis")
+    for i in range(N):
+        for j in range(N):
+            left.text(j, i, f"{weights[i, j]:.2f}", ha="center", va="center", fontsize=8,
+                      color="black" if weights[i, j] > 0.6 else "white")
+    left.set_xticks(range(N), names, rotation=45, ha="right", fontsize=8)
+    left.set_yticks(range(N), names, fontsize=8)
+    left.set_xlabel("sender (message attended to)")
+    left.set_ylabel("receiver")
+    fig.colorbar(image, ax=left, fraction=0.046)
+    right.barh(range(N), entropy)
+    right.axvline(math.log(N), color="k", ls=":", lw=1)
+    right.set_yticks(range(N), names, fontsize=8)
+    right.invert_yaxis()
+    right.set_xlabel("entropy (nats); dotted: log N")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def choose_device(name: str) -> torch.device:

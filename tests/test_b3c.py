@@ -122,11 +122,15 @@ def read_metrics(run_dir):
 @pytest.mark.parametrize("comm", ["--comm", "--no-comm"])
 def test_short_run_saves_and_reloads(tiny_hck1, tmp_path, comm):
     model = str(tmp_path / "runs" / "short" / "model.pt")
-    (code, _, err), (_, reload, _), (shuffled_code, shuffled, shuffled_err) = run_warm("b3c_coda.py", [
-        [["--task", "hc-k1", "--dataset", tiny_hck1, comm, "--iterations", "40", "--log-every", "10", "--eval-every",
-          "40", "--eval-episodes", "2", "--hidden", "32", "--run-name", "short", "--threads", "1"], None],
-        [["--eval-only", model, "--eval-episodes", "2", "--threads", "1"], None],
-        [["--eval-only", model, "--eval-episodes", "2", "--messages", "others-shuffled", "--threads", "1"], None]],
+    picture = str(tmp_path / "attention.png")
+    (code, _, err), (_, reload, _), (shuffled_code, shuffled, shuffled_err), (map_code, _, map_err) = run_warm(
+        "b3c_coda.py", [
+            [["--task", "hc-k1", "--dataset", tiny_hck1, comm, "--iterations", "40", "--log-every", "10",
+              "--eval-every", "40", "--eval-episodes", "2", "--hidden", "32", "--run-name", "short", "--threads", "1"],
+             None],
+            [["--eval-only", model, "--eval-episodes", "2", "--threads", "1"], None],
+            [["--eval-only", model, "--eval-episodes", "2", "--messages", "others-shuffled", "--threads", "1"], None],
+            [["--eval-only", model, "--eval-episodes", "2", "--attention-map", picture, "--threads", "1"], None]],
         tmp_path)
     assert code == 0, err
     rows = read_metrics(tmp_path / "runs" / "short")
@@ -135,8 +139,10 @@ def test_short_run_saves_and_reloads(tiny_hck1, tmp_path, comm):
     assert f"return {trained_return:.1f}" in reload  # the reloaded actor takes the same actions
     if comm == "--comm":
         assert shuffled_code == 0 and "messages others-shuffled): return" in shuffled, shuffled_err
+        assert map_code == 0 and open(picture, "rb").read(8) == b"\x89PNG\r\n\x1a\n", map_err
     else:
         assert shuffled_code != 0 and "does not communicate" in shuffled_err
+        assert map_code != 0 and "does not communicate" in map_err and not os.path.exists(picture)
     card = json.load(open(tmp_path / "runs" / "short" / "dataset.json"))
     assert card["episodes"] == 4 and card["return_max"] == pytest.approx(data.card(data.load_npz(tiny_hck1))["return_max"])
 
@@ -160,6 +166,23 @@ def test_paper_defaults():
 def test_bad_arguments_fail_clearly(tiny_hck1, tmp_path, args, message):
     result = run(*[tiny_hck1 if a == "TINY" else a for a in args], "--iterations", "1", cwd=tmp_path)
     assert result.returncode != 0 and message in result.stderr
+
+
+def test_attention_weights_are_the_ones_the_module_uses():
+    """Each receiver's weights are a distribution over the senders, and weighting the value vectors by them gives
+    back the communication module's output."""
+    torch.manual_seed(0)
+    for heads in (1, 2):
+        comm = b3c_coda.Communication(encoding_dim=5, message_dim=4, heads=heads)
+        e = torch.randn(3, 6, 5)
+        weights = b3c_coda.attention_weights(comm, e)
+        assert weights.shape == (3, 6, 6)
+        torch.testing.assert_close(weights.sum(-1), torch.ones(3, 6))
+        if heads == 1:
+            c = comm.message(e)
+            v = c @ comm.query_key_value.weight.split(4)[2].T
+            expected = torch.nn.functional.layer_norm(c + weights @ v, (4,), comm.norm.weight, comm.norm.bias)
+            torch.testing.assert_close(comm(e), expected)
 
 
 def test_communication_is_eq5_with_residual_and_layer_norm():

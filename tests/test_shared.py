@@ -21,7 +21,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 @pytest.mark.parametrize("name", ["Communication", "soft_update", "attend", "derangement", "replace_received_messages",
-                                  "evaluate"])
+                                  "attention_weights", "evaluate"])
 def test_pieces_in_both_files_are_the_same_code(name):
     assert inspect.getsource(getattr(b3c_coda, name)) == inspect.getsource(getattr(omiga_coda, name))
 
