@@ -23,6 +23,7 @@ import os
 import platform
 import subprocess
 import time
+import uuid
 from dataclasses import asdict, dataclass
 from typing import Literal
 
@@ -56,6 +57,12 @@ class Args:
     """sets torch.backends.cudnn.deterministic (as CleanRL); the CPU path is deterministic either way"""
     threads: int = 0
     """torch CPU threads (0: torch's default, one per core)"""
+    track: bool = False
+    """log the run to Weights & Biases: its config, and every logged row under the TensorBoard tags"""
+    wandb_project_name: str = "coda"
+    """the W&B project of --track"""
+    wandb_entity: str | None = None
+    """the W&B entity (team) of --track (default: your own)"""
     run_name: str = ""
     """folder under runs/ (default omiga_coda__<task>__<dataset>__<seed>, omiga__... with --no-comm)"""
     save_model: bool = True
@@ -490,6 +497,7 @@ def train(args: Args):
                       "".join(f"| {k} | {v} |\n" for k, v in asdict(args).items()))
     write_text_atomic(os.path.join(run_dir, "dataset.json"), json.dumps(dataset_card, indent=1))
     start_run_record(os.path.join(run_dir, "run.json"), args, in_effect, dataset_card, start_iteration)
+    wandb_run = start_wandb(args, run_dir) if args.track else None
     # TensorBoard (`tensorboard --logdir runs`): the rows of metrics.csv; a resumed run drops the events past its
     # checkpoint (purge_step), which it writes again
     from torch.utils.tensorboard import SummaryWriter
@@ -523,13 +531,15 @@ def train(args: Args):
         rows.append([iteration, round(time.time() - start_time, 1), *(means[k] for k in learner.metrics), *evaluation,
                      round(speed, 1)])
         write_rows_atomic(metrics_path, rows)
-        for name in learner.metrics:
-            writer.add_scalar(f"{'values' if name.startswith('q_') else 'losses'}/{name}", means[name], iteration)
-        writer.add_scalar("charts/SPS", speed, iteration)
+        scalars = {f"{'values' if name.startswith('q_') else 'losses'}/{name}": means[name] for name in learner.metrics}
+        scalars["charts/SPS"] = speed
         if evaluating:
-            writer.add_scalar("eval/return", evaluation[0], iteration)
-            writer.add_scalar("eval/normalized_score", evaluation[2], iteration)
+            scalars |= {"eval/return": evaluation[0], "eval/normalized_score": evaluation[2]}
+        for tag, value in scalars.items():
+            writer.add_scalar(tag, value, iteration)
         writer.flush()  # before the checkpoint: a resume never loses an event of a row it keeps
+        if wandb_run is not None:
+            wandb_run.log(scalars, step=iteration)
         if evaluating and args.save_model:
             save_model(os.path.join(run_dir, "model.pt"), learner.actor, args, N, obs_dim, act_dim, obs_convention,
                        buffer.return_mean, iteration)
@@ -541,6 +551,8 @@ def train(args: Args):
         totals, window, window_start = {}, 0, time.time()
     writer.close()
     finish_run_record(run_dir, time.time() - start_time)
+    if wandb_run is not None:
+        wandb_run.finish()
 
 
 def evaluate_saved_model(args: Args):
@@ -578,7 +590,8 @@ def evaluate_saved_model(args: Args):
 SCRIPTS = ("b3c_coda.py", "omiga_coda.py")
 # arguments a resumed run may change: they do not change what it computes
 CHANGEABLE_ON_RESUME = ("iterations", "threads", "device", "resume", "run_name", "log_every", "save_model",
-                        "eval_only", "messages", "eval_output", "attention_map", "benchmark")
+                        "eval_only", "messages", "eval_output", "attention_map", "benchmark", "track",
+                        "wandb_project_name", "wandb_entity")
 
 
 def common_argument_problems(args) -> list[str]:
@@ -795,6 +808,22 @@ def draw_attention_map(path: str, weights: np.ndarray, entropy: np.ndarray, name
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def start_wandb(args, run_dir: str):
+    """--track: a W&B run named as the run folder, with every argument as its config; its id is kept in
+    runs/<run>/wandb_id, so that --resume continues the same W&B run (which keeps the rows it already has)."""
+    import wandb
+
+    id_path = os.path.join(run_dir, "wandb_id")
+    if os.path.exists(id_path):
+        with open(id_path) as f:
+            run_id = f.read().strip()
+    else:
+        run_id = uuid.uuid4().hex[:12]
+        write_text_atomic(id_path, run_id + "\n")
+    return wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, name=os.path.basename(run_dir),
+                      id=run_id, resume="allow", config=asdict(args), dir=run_dir, save_code=True)
 
 
 def choose_device(name: str) -> torch.device:

@@ -87,6 +87,55 @@ def tensorboard_matches_metrics(run_dir):
     assert "hyperparameters/text_summary" in events.Tags()["tensors"]
 
 
+def wandb_records(path):
+    """The records of an offline W&B run file: a 7-byte header (":W&B", magic, version), then LevelDB-style
+    records in 32 KiB blocks (crc32, length, type: 1 whole, 2-4 first / middle / last piece), each a protobuf."""
+    import struct
+
+    from wandb.proto import wandb_internal_pb2
+
+    with open(path, "rb") as f:
+        raw = f.read()
+    assert raw[:4] == b":W&B"
+    block, position, pending, records = 32768, 7, b"", []
+    while position + 7 <= len(raw):
+        if block - position % block < 7:  # a block's last bytes are padding
+            position += block - position % block
+            continue
+        _, length, kind = struct.unpack("<IHB", raw[position:position + 7])
+        if length == 0 and kind == 0:
+            break
+        pending, position = pending + raw[position + 7:position + 7 + length], position + 7 + length
+        if kind in (1, 4):
+            records.append(wandb_internal_pb2.Record.FromString(pending))
+            pending = b""
+    return records
+
+
+def test_track_writes_a_wandb_run_with_the_config_and_every_row(tiny_pp, tmp_path):
+    """--track under WANDB_MODE=offline: one W&B run named as the run folder, every argument in its config, and
+    every row of metrics.csv in its history at its iteration."""
+    result = subprocess.run([sys.executable, os.path.join(ROOT, "b3c_coda.py"), *tiny(tiny_pp, "--run-name", "w", "--track")],
+                            cwd=tmp_path, capture_output=True, text=True, timeout=600,
+                            env=os.environ | {"WANDB_MODE": "offline", "WANDB_SILENT": "true"})
+    assert result.returncode == 0, result.stderr
+    run_dir = tmp_path / "runs" / "w"
+    (path,) = run_dir.glob("wandb/offline-run-*/run-*.wandb")
+    assert path.name == f"run-{open(run_dir / 'wandb_id').read().strip()}.wandb"  # the id --resume continues
+    records = wandb_records(path)
+    (run,) = [r.run for r in records if r.WhichOneof("record_type") == "run"]
+    config = {item.key: json.loads(item.value_json) for item in run.config.update}
+    assert run.display_name == "w" and run.project == "coda" and config["task"] == "pp-0.5" and config["track"]
+    history = [{item.key or "/".join(item.nested_key): json.loads(item.value_json) for item in r.history.item}
+               for r in records if r.WhichOneof("record_type") == "history"]
+    with open(run_dir / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [h["_step"] for h in history] == [int(r["iteration"]) for r in rows]
+    for h, r in zip(history, rows):
+        assert h["losses/critic_loss"] == pytest.approx(float(r["critic_loss"]), rel=1e-6)
+        assert ("eval/return" in h) == bool(r["eval_return_mean"])
+
+
 def train(*args, cwd, script="b3c_coda.py", **kw):
     return subprocess.Popen([sys.executable, os.path.join(ROOT, script), *args, "--threads", "1"], cwd=cwd,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)

@@ -80,26 +80,26 @@ def test_local_sweep_collects_skips_and_resumes(tiny_pp, tmp_path, capsys):
     assert "2/2 runs done; 0 to run" in capsys.readouterr().out
 
 
-def test_a_failed_run_is_reported_and_the_rest_go_on(tiny_hck1, tmp_path, capsys):
-    args = sweep_args(tmp_path, tiny_hck1, variants=("no-comm",))
-    args.datasets = (tiny_hck1, "expert")
+def test_a_failed_run_is_reported_and_the_rest_go_on(tiny_pp, tmp_path, capsys):
+    args = sweep_args(tmp_path, tiny_pp, task="pp-0.5", variants=("no-comm",))
+    args.datasets = (tiny_pp, "expert")
     assert sweep.main(args) == 1
     out = capsys.readouterr().out
-    assert "b3c__hc-k1__expert__0: FAILED" in out and "unknown dataset 'expert'" in out
-    assert "b3c__hc-k1__hc-k1-tiny.npz__0: score" in out and "1 finished, 1 failed" in out
+    assert "b3c__pp-0.5__expert__0: FAILED" in out and "unknown dataset 'expert'" in out
+    assert "b3c__pp-0.5__pp-tiny.npz__0: score" in out and "1 finished, 1 failed" in out
 
 
-def test_submitit_local_executor_runs_the_same_grid(tiny_hck1, tmp_path):
+def test_submitit_local_executor_runs_the_same_grid(tiny_pp, tmp_path):
     """The path a Slurm launch takes (a submitit job array), on submitit's local executor; in its own process,
     since submitit's logging holds on to the streams it was imported with."""
     pytest.importorskip("submitit")
-    result = subprocess.run([sys.executable, os.path.join(ROOT, "sweep.py"), "--tasks", "hc-k1", "--datasets", tiny_hck1,
+    result = subprocess.run([sys.executable, os.path.join(ROOT, "sweep.py"), "--tasks", "pp-0.5", "--datasets", tiny_pp,
                              "--variants", "no-comm", "--seeds", "0", "--iterations", "40", "--eval-every", "20",
                              "--eval-episodes", "1", "--launcher", "submitit-local", "--workdir", str(tmp_path),
                              "--results-dir", str(tmp_path / "results")], capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "b3c__hc-k1__hc-k1-tiny.npz__0: score" in result.stdout
-    assert (tmp_path / "results" / "b3c__hc-k1__hc-k1-tiny.npz__0" / "metrics.csv").exists()
+    assert "b3c__pp-0.5__pp-tiny.npz__0: score" in result.stdout
+    assert (tmp_path / "results" / "b3c__pp-0.5__pp-tiny.npz__0" / "metrics.csv").exists()
 
 
 def test_dry_run_lists_states(tmp_path):
