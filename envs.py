@@ -31,6 +31,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+    os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering without a display (docs/envs.md)
+
 
 @dataclass(frozen=True)
 class Joint:
@@ -143,7 +146,7 @@ def swimmer_xml(segments: int = SWIMMER_SEGMENTS) -> str:
   <worldbody>
     <geom condim="3" name="floor" pos="0 0 -0.1" rgba="0.8 0.9 0.8 1" size="40 40 0.1" type="plane"/>
     <body name="torso" pos="0 0 0">
-      <camera name="track" mode="trackcom" pos="0 -3 3" xyaxes="1 0 0 0 1 1"/>
+      <camera name="track" mode="trackcom" pos="0 -8 8" xyaxes="1 0 0 0 1 1"/>  <!-- far: 10 segments -->
       <geom density="1000" fromto="1.5 0 0 0.5 0 0" size="0.1" type="capsule"/>
       <joint axis="1 0 0" name="slider1" pos="0 0 0" type="slide"/>
       <joint axis="0 1 0" name="slider2" pos="0 0 0" type="slide"/>
@@ -193,7 +196,8 @@ class MaMuJoCo:
 
     episode_limit = 1000
 
-    def __init__(self, robot: Robot, k: int | None, num_envs: int, seed: int | np.random.SeedSequence):
+    def __init__(self, robot: Robot, k: int | None, num_envs: int, seed: int | np.random.SeedSequence,
+                 render: bool = False):
         import gymnasium as gym  # imported here so predator-prey needs no MuJoCo
 
         kwargs = {}
@@ -203,9 +207,12 @@ class MaMuJoCo:
                     kwargs["xml_file"] = os.path.join(folder, "swimmer10.xml")
                     with open(kwargs["xml_file"], "w") as f:
                         f.write(swimmer_xml())
-                    self.envs = [gym.make(robot.gym_id, **kwargs).unwrapped for _ in range(num_envs)]
+                    self.envs = [gym.make(robot.gym_id, **kwargs, **(RENDER if render and e == 0 else {})).unwrapped
+                                 for e in range(num_envs)]
             else:
-                self.envs = [gym.make(robot.gym_id).unwrapped for _ in range(num_envs)]
+                self.envs = [gym.make(robot.gym_id, **(RENDER if render and e == 0 else {})).unwrapped
+                             for e in range(num_envs)]
+        self.fps = round(1 / self.envs[0].dt)
         self.num_envs, self.n_agents = num_envs, len(robot.agents)
         self.state_dim = self.envs[0].observation_space.shape[0]
         # (N, obs_dim) state indices per agent; index state_dim points at an appended zero (padding).
@@ -256,6 +263,10 @@ class MaMuJoCo:
             states[e] = self._reset_one(e)
         return self.observe(states), states, rewards, terminated, truncated, info
 
+    def render(self) -> np.ndarray:
+        """An RGB frame (H, W, 3) of environment 0 (made with render=True), from MuJoCo's offscreen renderer."""
+        return self.envs[0].render()
+
     def close(self):
         for env in self.envs:
             env.close()
@@ -267,7 +278,7 @@ class PredatorPrey:
     Entities per world, in this order: 3 predators (the agents), 1 scripted prey, 2 landmarks.
     """
 
-    episode_limit = 50
+    episode_limit, fps = 50, 10
     n_agents, act_dim, obs_dim, state_dim = 3, 2, 16, 48
     dt, damping, contact_force, contact_margin = 0.1, 0.25, 100.0, 1e-3
     size = np.array([0.075] * 3 + [0.05] + [0.2] * 2)
@@ -364,6 +375,28 @@ class PredatorPrey:
             state = final_state
         return self.observe(state), state, rewards, terminated, truncated, info
 
+    def render(self) -> np.ndarray:
+        """An RGB frame (H, W, 3) of world 0: the predators (red) with their view radius, the prey (green) and
+        the landmarks (grey)."""
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+        from matplotlib.patches import Circle
+
+        if not hasattr(self, "canvas"):
+            self.canvas = FigureCanvasAgg(Figure(figsize=(4, 4), dpi=80))
+            self.axes = self.canvas.figure.add_axes((0, 0, 1, 1))
+        ax = self.axes
+        ax.clear()
+        ax.set_xlim(-1.6, 1.6), ax.set_ylim(-1.6, 1.6), ax.set_aspect("equal"), ax.axis("off")
+        for i, (x, y) in enumerate(self.pos[0]):
+            color = "tab:red" if i < 3 else "tab:green" if i == 3 else "0.6"
+            ax.add_patch(Circle((x, y), self.size[i], color=color))
+            if i < 3:
+                ax.add_patch(Circle((x, y), self.view_radius, fill=False, ls="--", color="tab:red", lw=0.8))
+        ax.text(-1.55, 1.45, f"step {self.lengths[0]}  return {self.returns[0]:.0f}", fontsize=9)
+        self.canvas.draw()
+        return np.asarray(self.canvas.buffer_rgba())[..., :3].copy()
+
     def close(self):
         pass
 
@@ -397,15 +430,20 @@ def evaluation_seed(seed: int) -> np.random.SeedSequence:
     return np.random.SeedSequence(seed, spawn_key=(1,))
 
 
-def make(task: str, num_envs: int = 1, seed: int | np.random.SeedSequence = 0):
-    """E environments of `task` stepping together; the same seed and actions give the same trajectory."""
+# MuJoCo's offscreen frames of make(render=True), from the robot's own camera that follows it ("track")
+RENDER = {"render_mode": "rgb_array", "width": 480, "height": 320, "camera_name": "track"}
+
+
+def make(task: str, num_envs: int = 1, seed: int | np.random.SeedSequence = 0, render: bool = False):
+    """E environments of `task` stepping together; the same seed and actions give the same trajectory. With
+    render, env.render() returns an RGB frame of environment 0, and env.fps its frames per second."""
     if num_envs < 1:
         raise ValueError(f"num_envs must be at least 1, got {num_envs}")
     kind, *rest = parse_task(task)
     if kind == "pp":
         return PredatorPrey(rest[0], num_envs, seed)
     robot, k = rest
-    return MaMuJoCo(ROBOTS[robot], k, num_envs, seed)
+    return MaMuJoCo(ROBOTS[robot], k, num_envs, seed, render)
 
 
 if __name__ == "__main__":

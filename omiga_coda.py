@@ -78,6 +78,9 @@ class Args:
     of the communication module (own message included) of another environment, or its mean"""
     eval_output: str = ""
     """with --eval-only: also write the evaluation (return mean and std, episodes, messages) to this JSON file"""
+    capture_video: bool = False
+    """an mp4 of the first deterministic evaluation episode under <run>/videos/: with --eval-only (and its
+    --messages), or of the final evaluation of a training run"""
     attention_map: str = ""
     """with --eval-only on a CODA actor: draw to this PNG the mean attention weight each agent puts on each agent's
     message over the evaluation (Eq. 5's softmax, own messages), and each agent's attention entropy"""
@@ -381,19 +384,22 @@ def attention_weights(comm, encoding: torch.Tensor) -> torch.Tensor:
     return (q @ k.transpose(-1, -2) / math.sqrt(width)).softmax(-1).mean(1)
 
 
-def evaluate(actor, task, episodes, seed, device, obs_convention="raw", messages="own", attention=None):
+def evaluate(actor, task, episodes, seed, device, obs_convention="raw", messages="own", attention=None, frames=None):
     """Mean and std of the deterministic return over `episodes` episodes run in parallel; one forward
     pass per step for all environments and agents, messages exchanged every step. The environments are
     seeded apart from every dataset rollout (envs.evaluation_seed). `obs_convention`: the one the actor was
     trained in; `messages`: what the agents hear (replace_received_messages; "own" as trained). A list as
-    `attention` receives, every step, the attention weights of the episodes still running (attention_weights)."""
+    `attention` receives, every step, the attention weights of the episodes still running (attention_weights); a
+    list as `frames`, the RGB frames of the first episode."""
     hook = replace_received_messages(actor, messages, torch.Generator(device).manual_seed(seed))
     encodings = []  # what the communication module gets each step, for the attention weights
     recorder = None if attention is None else actor.comm.register_forward_pre_hook(
         lambda module, inputs: encodings.append(inputs[0]))
-    env = envs.make(task, episodes, seed=envs.evaluation_seed(seed))
+    env = envs.make(task, episodes, seed=envs.evaluation_seed(seed), render=frames is not None)
     obs, state = env.reset()
     returns, done = np.zeros(episodes), np.zeros(episodes, bool)
+    if frames is not None:
+        frames.append(env.render())
     while not done.all():
         if obs_convention == "omiga":
             obs = data.omiga_obs(state, env.n_agents)
@@ -402,6 +408,8 @@ def evaluate(actor, task, episodes, seed, device, obs_convention="raw", messages
             if attention is not None:
                 attention.append(attention_weights(actor.comm, encodings.pop())[torch.as_tensor(~done)].cpu())
         obs, state, reward, terminated, truncated, _ = env.step(action)
+        if frames is not None and not (done[0] or terminated[0] or truncated[0]):  # at its end it restarts
+            frames.append(env.render())
         returns += reward * ~done
         done |= terminated | truncated
     env.close()
@@ -524,7 +532,10 @@ def train(args: Args):
         print(f"iteration {iteration:>8,}  {losses}  {speed:.1f} it/s", flush=True)
         evaluation = ["", "", ""]
         if evaluating:
-            mean, std = evaluate(learner.actor, args.task, episodes, args.seed, device, obs_convention)
+            frames = [] if args.capture_video and iteration == args.iterations else None
+            mean, std = evaluate(learner.actor, args.task, episodes, args.seed, device, obs_convention, frames=frames)
+            if frames:
+                write_video(os.path.join(run_dir, "videos", f"iteration_{iteration}.mp4"), frames, args.task)
             evaluation = [mean, std, mean / buffer.return_mean]  # normalised score: return / dataset mean return
             print(f"iteration {iteration:>8,}  eval return {mean:.1f} +- {std:.1f}  normalised score "
                   f"{evaluation[2]:.3f}", flush=True)
@@ -563,14 +574,17 @@ def evaluate_saved_model(args: Args):
     episodes = evaluation_episodes(args.eval_episodes, task)
     if args.attention_map and actor.comm is None:
         raise SystemExit(f"error: --attention-map: {args.eval_only} does not communicate (trained with --no-comm)")
-    attention = [] if args.attention_map else None
+    attention, frames = [] if args.attention_map else None, [] if args.capture_video else None
     try:  # an actor trained with --no-comm has no messages to replace
         mean, std = evaluate(actor, task, episodes, args.seed, device, saved["obs_convention"], args.messages,
-                             attention)
+                             attention, frames)
     except ValueError as error:
         raise SystemExit(f"error: {error}") from None
     print(f"{args.eval_only} ({task}, messages {args.messages}): return {mean:.1f} +- {std:.1f} over {episodes} "
           f"episodes, normalised score {mean / saved['dataset_return_mean']:.3f}")
+    if frames:
+        name = f"{os.path.splitext(os.path.basename(args.eval_only))[0]}_messages_{args.messages}.mp4"
+        write_video(os.path.join(os.path.dirname(os.path.abspath(args.eval_only)), "videos", name), frames, task)
     if args.attention_map:
         weights = torch.cat(attention)  # (steps x episodes running, N, N)
         entropy = -(weights * weights.clamp_min(1e-12).log()).sum(-1).mean(0)  # per receiving agent, in nats
@@ -590,7 +604,7 @@ def evaluate_saved_model(args: Args):
 SCRIPTS = ("b3c_coda.py", "omiga_coda.py")
 # arguments a resumed run may change: they do not change what it computes
 CHANGEABLE_ON_RESUME = ("iterations", "threads", "device", "resume", "run_name", "log_every", "save_model",
-                        "eval_only", "messages", "eval_output", "attention_map", "benchmark", "track",
+                        "eval_only", "messages", "eval_output", "attention_map", "capture_video", "benchmark", "track",
                         "wandb_project_name", "wandb_entity")
 
 
@@ -777,6 +791,17 @@ def load_model(path: str, device: torch.device):
     actor = Actor(saved["n_agents"], saved["obs_dim"], saved["act_dim"], a.hidden, a.comm, a.message_dim, a.heads)
     actor.load_state_dict(saved["actor"])
     return actor.to(device).eval(), saved
+
+
+def write_video(path: str, frames: list, task: str):
+    """An mp4 of RGB frames at the task's frame rate (imageio with its ffmpeg plugin)."""
+    import imageio.v2 as imageio
+
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    tmp = f"{path}.tmp.{os.getpid()}.mp4"
+    imageio.mimwrite(tmp, frames, fps=envs.make(task, 1).fps, macro_block_size=1)
+    os.replace(tmp, path)
+    print(f"wrote {path} ({len(frames)} frames)")
 
 
 def draw_attention_map(path: str, weights: np.ndarray, entropy: np.ndarray, names: list[str], title: str):

@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 
@@ -177,3 +178,34 @@ def test_whole_output_ablations_and_their_refusals(actor_and_obs):
         b3c_coda.replace_received_messages(b3c_coda.Actor(3, 4, 2, 16, comm=False), "others-mean", torch.Generator())
     with pytest.raises(ValueError, match="needs at least 2 evaluation episodes"):
         received(actor, obs[:1], "others-shuffled")
+
+
+@pytest.mark.parametrize("task", ["hc-k1", "hop", "sw-k0", "pp-0.5"])
+def test_capture_video_frames_make_an_mp4_that_reads_back(task, tmp_path):
+    """Every task family renders (MuJoCo's offscreen renderer, or predator-prey drawn) frames that change as the
+    agents move, and write_video makes of them an mp4 that reads back frame by frame."""
+    import imageio.v2 as imageio
+
+    import envs
+
+    env = envs.make(task, 1, seed=0, render=True)
+    env.reset()
+    frames, rng = [env.render()], np.random.default_rng(0)
+    for _ in range(12):
+        env.step(rng.uniform(-1, 1, (1, env.n_agents, env.act_dim)))
+        frames.append(env.render())
+    path = str(tmp_path / "videos" / "episode.mp4")
+    b3c_coda.write_video(path, frames, task)
+    written = [frame for frame in imageio.get_reader(path)]  # (list() asks the reader for a length it lacks)
+    assert len(written) == len(frames) and written[0].shape == frames[0].shape == (*frames[0].shape[:2], 3)
+    assert len({frame.tobytes() for frame in written}) > len(written) // 2  # the frames differ from one another
+
+
+def test_evaluation_records_the_first_episode_only():
+    """Predator-prey episodes are 50 steps: the first frame and one after each of its 49 steps before the last,
+    after which the environment restarts (its frames would belong to another episode)."""
+    torch.manual_seed(0)
+    actor = b3c_coda.Actor(3, 16, 2, 16, comm=True)
+    frames = []
+    b3c_coda.evaluate(actor, "pp-0.5", 3, 0, torch.device("cpu"), frames=frames)
+    assert len(frames) == 50
