@@ -131,7 +131,7 @@ def rollout(task: str, policy_paths: list[str], episodes: int, seed: int, progre
     or 1000 predator-prey worlds, which step together in numpy)."""
     num_envs = 1000 if envs.parse_task(task)[0] == "pp" else 50
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # the policy's forward pass is tiny: a second thread only waits (3x slower on 2 busy cores)
+    torch.set_num_threads(1)  # the policy's forward pass is tiny: a second thread only waits (3x slower, 2 busy cores)
     try:
         return _rollout(task, policy_paths, episodes, seed, num_envs, progress)
     finally:
@@ -153,7 +153,8 @@ def _rollout(task, policy_paths, episodes, seed, num_envs, progress) -> Dataset:
         # Preallocated step arrays (T, E, ...): no environment needs more than quota x episode_limit steps,
         # and pages never written are never resident. (Keeping one small array per step fragments the heap.)
         T_max = int(quota.max()) * env.episode_limit
-        steps = {"state": np.empty((T_max,) + state.shape, np.float32), "obs": np.empty((T_max,) + obs.shape, np.float32),
+        steps = {"state": np.empty((T_max,) + state.shape, np.float32),
+                 "obs": np.empty((T_max,) + obs.shape, np.float32),
                  "action": np.empty((T_max, E, env.n_agents, env.act_dim), np.float32),
                  "reward": np.empty((T_max, E), np.float32), "terminated": np.empty((T_max, E), bool),
                  "truncated": np.empty((T_max, E), bool), "recording": np.empty((T_max, E), bool)}
@@ -192,7 +193,8 @@ def _episode_rows(steps: dict, finals: dict, e: int) -> Dataset:
     order = np.argsort(np.concatenate([2 * t, 2 * ended + 1]))  # a final row follows its episode's last step
     rows = lambda step_values, final_values: np.concatenate([step_values, final_values])[order]  # noqa: E731
     zeros = lambda x: np.zeros((len(ended),) + x.shape[2:], x.dtype)  # noqa: E731
-    final_state = np.array([finals[s, e][0] for s in ended], np.float32).reshape((len(ended),) + steps["state"].shape[2:])
+    final_state = np.array([finals[s, e][0] for s in ended], np.float32)
+    final_state = final_state.reshape((len(ended),) + steps["state"].shape[2:])
     final_obs = np.array([finals[s, e][1] for s in ended], np.float32).reshape((len(ended),) + steps["obs"].shape[2:])
     return Dataset(state=rows(steps["state"][e, t], final_state), obs=rows(steps["obs"][e, t], final_obs),
                    action=rows(steps["action"][e, t], zeros(steps["action"])),
@@ -239,7 +241,8 @@ def policy_paths(task: str, quality: str) -> list[str]:
     if not paths:
         shipped = sorted(os.path.basename(p) for p in glob.glob(os.path.join(folder, "*")))
         raise FileNotFoundError(f"no behaviour policy for {task!r} quality {quality!r} in {folder} "
-                                f"(found: {shipped or 'nothing'}); train one with mappo.py (docs/behaviour_policies.md)")
+                                f"(found: {shipped or 'nothing'}); train one with mappo.py "
+                                f"(docs/behaviour_policies.md)")
     return paths
 
 
@@ -294,7 +297,8 @@ def check(task: str, dataset: str):
         try:
             policy_paths(task, quality)
         except FileNotFoundError as error:
-            raise ValueError(f"--dataset {dataset} needs the {quality!r} behaviour policy of {task!r}: {error}") from None
+            raise ValueError(f"--dataset {dataset} needs the {quality!r} behaviour policy of {task!r}: "
+                             f"{error}") from None
 
 
 def refuse_unusable(dataset: Dataset, source: str):
@@ -415,7 +419,8 @@ def load_hdf5(path: str, task: str) -> Dataset:
         ends_per_episode = d.sum(1)
         if not (ends_per_episode == 1).all():
             bad = int(np.flatnonzero(ends_per_episode != 1)[0])
-            raise ValueError(f"{path}: episode {bad} has {ends_per_episode[bad]:.0f} steps with d=1; a B3C file has exactly one")
+            raise ValueError(f"{path}: episode {bad} has {ends_per_episode[bad]:.0f} steps with d=1; a B3C file "
+                             f"has exactly one")
         keep = (np.cumsum(d, 1) - d == 0).reshape(-1)  # steps up to and including the end; the rest is padding
         s, o, a, r, d = (x.reshape((-1,) + x.shape[2:])[keep] for x in (s, o, a, r.reshape(d.shape + (-1,)), d))
         fmt = "b3c"
@@ -428,7 +433,8 @@ def load_hdf5(path: str, task: str) -> Dataset:
     r, d = r.reshape(-1), d.reshape(-1)
     for name, x, shape in (("o", o, (N,)), ("a", a, (N, env.act_dim)), ("s", s, (S,))):
         if x.shape[1:1 + len(shape)] != shape or len(x) != len(r):
-            raise ValueError(f"{path}: key {name!r} has shape {x.shape}, expected ({len(r)}, {', '.join(map(str, shape))}"
+            expected = f"({len(r)}, {', '.join(map(str, shape))}"
+            raise ValueError(f"{path}: key {name!r} has shape {x.shape}, expected {expected}"
                              f"{', ...' if name == 'o' else ''}) for task {task!r}"
                              f"{f' (or ({len(r)}, {N}, {S + N}) in OMIGA convention)' if name == 's' else ''}"
                              f"; is it a file of another task?")

@@ -138,7 +138,8 @@ def swimmer_xml(segments: int = SWIMMER_SEGMENTS) -> str:
                  f'<geom density="1000" fromto="0 0 0 -1 0 0" size="0.1" type="capsule"/>'
                  f'<joint axis="0 0 {axis}" limited="true" name="rot{k}" pos="0 0 0" range="-100 100" type="hinge"/>')
         close += "</body>"
-    motors = "".join(f'<motor ctrllimited="true" ctrlrange="-1 1" gear="150.0" joint="rot{k}"/>' for k in range(segments))
+    motors = "".join(f'<motor ctrllimited="true" ctrlrange="-1 1" gear="150.0" joint="rot{k}"/>'
+                     for k in range(segments))
     return f"""<mujoco model="swimmer{segments}">
   <compiler angle="degree" coordinate="local" inertiafromgeom="true"/>
   <option density="4000" integrator="RK4" timestep="0.01" viscosity="0.1"/>
@@ -357,9 +358,11 @@ class PredatorPrey:
         # integrate movable entities (mass 1): damping, force, speed limit
         self.vel = self.vel * (1 - self.damping) + force[:, :4] * self.dt
         speed = np.linalg.norm(self.vel, axis=-1, keepdims=True)
-        self.vel = np.where(speed > self.max_speed[:, None], self.vel / np.maximum(speed, 1e-12) * self.max_speed[:, None], self.vel)
+        limit = self.max_speed[:, None]
+        self.vel = np.where(speed > limit, self.vel / np.maximum(speed, 1e-12) * limit, self.vel)
         self.pos[:, :4] += self.vel * self.dt
-        captures = (np.linalg.norm(self.pos[:, :3] - self.pos[:, None, 3], axis=-1) < self.size[0] + self.size[3]).sum(axis=1)
+        touching = np.linalg.norm(self.pos[:, :3] - self.pos[:, None, 3], axis=-1) < self.size[0] + self.size[3]
+        captures = touching.sum(axis=1)
         rewards = (self.capture_reward * captures).astype(np.float32)
         self.returns += rewards
         self.lengths += 1

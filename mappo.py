@@ -44,7 +44,8 @@ class Args:
     """torch CPU threads (1 lets two runs share a 2-core machine)"""
     evaluate: str = ""
     """path of a policy snapshot (runs/<run>/policies/step_<N>.pt or policies/<task>/<quality>.pt): print its
-    deterministic return over --eval-episodes episodes (evaluation seed 123, as in docs/behaviour_policies.md) and exit"""
+    deterministic return over --eval-episodes episodes (evaluation seed 123, as in docs/behaviour_policies.md)
+    and exit"""
 
     # Algorithm specific arguments
     num_envs: int = 16
@@ -91,7 +92,8 @@ class RunningMeanStd(nn.Module):
         batch_mean, batch_var, batch_count = x.mean(0), x.var(0, unbiased=False), x.shape[0]
         delta, total = batch_mean - self.mean, self.count + batch_count
         self.mean += delta * batch_count / total
-        self.var.copy_((self.var * self.count + batch_var * batch_count + delta**2 * self.count * batch_count / total) / total)
+        self.var.copy_((self.var * self.count + batch_var * batch_count
+                        + delta**2 * self.count * batch_count / total) / total)
         self.count.fill_(total)
 
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
@@ -99,7 +101,8 @@ class RunningMeanStd(nn.Module):
 
 
 def mlp(in_dim, hidden, out_dim):
-    return nn.Sequential(nn.Linear(in_dim, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh(), nn.Linear(hidden, out_dim))
+    return nn.Sequential(nn.Linear(in_dim, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh(),
+                         nn.Linear(hidden, out_dim))
 
 
 class Actor(nn.Module):

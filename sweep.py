@@ -63,7 +63,8 @@ class Spec:
 
     def command(self, iterations: int, eval_every: int, eval_episodes: int = 0) -> list[str]:
         iterations, eval_every = self.schedule(iterations, eval_every)
-        args = [sys.executable, os.path.join(ROOT, SCRIPTS[self.algorithm]), "--task", self.task, "--dataset", self.dataset,
+        args = [sys.executable, os.path.join(ROOT, SCRIPTS[self.algorithm]), "--task", self.task,
+                "--dataset", self.dataset,
                 "--comm" if self.comm else "--no-comm", "--seed", str(self.seed), "--iterations", str(iterations),
                 "--eval-every", str(eval_every), "--threads", "1", "--run-name", self.name]
         if self.alpha is not None:
@@ -117,13 +118,14 @@ def suite(name: str) -> list[Spec]:
     if name == "obs":  # the observation convention on fully observable data, where OMIGA's claim lives
         return grid(["omiga"], [("hop", "mr")], (0,), obs_convention="omiga")
     if name == "headline-1e6":  # the paper's protocol on the headline case: 1e6 iterations, evaluated every 5e4
-        return [Spec("b3c", comm, "hc-k1", "e-m2", 0, iterations=1_000_000, eval_every=50_000) for comm in (True, False)]
+        return [Spec("b3c", comm, "hc-k1", "e-m2", 0, iterations=1_000_000, eval_every=50_000)
+                for comm in (True, False)]
     if name == "omiga-full":  # OMIGA on the fully observable cases, where the paper's OMIGA claims live
         return grid(["omiga"], [(t, d) for t in ("hop", "ant", "hc") for d in ("e", "m", "mr", "me")
                                 if (t, d) != ("hop", "mr")], (0,))
     if name == "b3c-partial":  # B3C on the partially observable MuJoCo cases that tier 1 and 2 do not hold
-        return grid(["b3c"], [(t, d) for t in ("hc-k0", "hc-k1", "sw-k0") for d in ("e", "m1", "m2", "e-m1", "e-m2", "m1-m2")
-                              if (t, d) not in PARTIAL_CASES_RUN], (0,))
+        partial = [(t, d) for t in ("hc-k0", "hc-k1", "sw-k0") for d in ("e", "m1", "m2", "e-m1", "e-m2", "m1-m2")]
+        return grid(["b3c"], [case for case in partial if case not in PARTIAL_CASES_RUN], (0,))
     raise ValueError(f"unknown suite {name!r}: {', '.join(SUITES)}")
 
 
@@ -179,7 +181,8 @@ def message_scores(spec: Spec, actor: str, workdir: str, eval_episodes: int) -> 
     scores = {"actor": os.path.basename(actor)}
     for messages in ABLATIONS:
         output = os.path.join(workdir, "logs", f"{spec.name}.{messages}.json")
-        result = subprocess.run(child([sys.executable, os.path.join(ROOT, SCRIPTS[spec.algorithm]), "--eval-only", actor,
+        script = os.path.join(ROOT, SCRIPTS[spec.algorithm])
+        result = subprocess.run(child([sys.executable, script, "--eval-only", actor,
                                        "--messages", messages, "--seed", str(spec.seed), "--threads", "1",
                                        "--eval-episodes", str(eval_episodes), "--eval-output", output]),
                                 cwd=workdir, capture_output=True, text=True)
@@ -238,7 +241,8 @@ def park(spec: Spec, workdir: str, results_dir: str) -> bool:
 def unpark(spec: Spec, workdir: str, results_dir: str):
     """A parked run whose runs/ folder holds no checkpoint goes back there, to be resumed."""
     run_dir, parked = os.path.join(workdir, "runs", spec.name), os.path.join(results_dir, spec.name, "in_progress")
-    if os.path.exists(os.path.join(parked, "checkpoint.pt")) and not os.path.exists(os.path.join(run_dir, "checkpoint.pt")):
+    parked_checkpoint, run_checkpoint = os.path.join(parked, "checkpoint.pt"), os.path.join(run_dir, "checkpoint.pt")
+    if os.path.exists(parked_checkpoint) and not os.path.exists(run_checkpoint):
         copy_present(parked, run_dir)
 
 
@@ -280,7 +284,8 @@ def run_one(spec: Spec, workdir: str, results_dir: str, iterations: int, eval_ev
         shutil.rmtree(os.path.join(results_dir, spec.name, "in_progress"), ignore_errors=True)
         done = evaluations(os.path.join(results_dir, spec.name))
     except Exception as error:  # a failed collection or a refused record is reported like a failed run
-        return {"name": spec.name, "ok": False, "seconds": time.time() - start, "tail": f"{type(error).__name__}: {error}"}
+        return {"name": spec.name, "ok": False, "seconds": time.time() - start,
+                "tail": f"{type(error).__name__}: {error}"}
     return {"name": spec.name, "ok": True, "seconds": time.time() - start,
             "score": sum(e[1] for e in done[-3:]) / len(done[-3:])}
 
