@@ -114,12 +114,14 @@ def wandb_records(path):
 
 def test_track_writes_a_wandb_run_with_the_config_and_every_row(tiny_pp, tmp_path):
     """--track under WANDB_MODE=offline: one W&B run named as the run folder, every argument in its config, and
-    every row of metrics.csv in its history at its iteration."""
-    result = subprocess.run([sys.executable, os.path.join(ROOT, "b3c_coda.py"), *tiny(tiny_pp, "--run-name", "w", "--track")],
+    every row of metrics.csv in its history at its iteration. (--capture-video too: the final evaluation's mp4.)"""
+    result = subprocess.run([sys.executable, os.path.join(ROOT, "b3c_coda.py"),
+                             *tiny(tiny_pp, "--run-name", "w", "--track", "--capture-video")],
                             cwd=tmp_path, capture_output=True, text=True, timeout=600,
                             env=os.environ | {"WANDB_MODE": "offline", "WANDB_SILENT": "true"})
     assert result.returncode == 0, result.stderr
     run_dir = tmp_path / "runs" / "w"
+    assert (run_dir / "videos" / "iteration_40.mp4").stat().st_size > 0  # the 50 frames of the first episode
     (path,) = run_dir.glob("wandb/offline-run-*/run-*.wandb")
     assert path.name == f"run-{open(run_dir / 'wandb_id').read().strip()}.wandb"  # the id --resume continues
     records = wandb_records(path)
