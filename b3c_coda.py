@@ -45,7 +45,7 @@ class Args:
     task: str = "hc-k1"
     """task name of envs.py (hop, ant, hc, hc-k0, hc-k1, sw-k0, pp-0.5, ...)"""
     dataset: str = "e-m2"
-    """quality (e, m, mr, m1, m2), mixture (me, e-m1, e-m2, m1-m2, e-m) or a .npz / .hdf5 file"""
+    """quality (e, m, mr, m1, m2), mixture (me, e-m1, e-m2, m1-m2, e-m), a .npz / .hdf5 file or a <name>.vlt/<uid>"""
     comm: bool = True
     """learn communication (CODA); --no-comm trains plain FACMAC+B3C"""
     seed: int = 0

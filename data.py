@@ -283,6 +283,11 @@ def unknown_dataset(dataset: str) -> ValueError:
                       f"or a path to a .npz or .hdf5 file")
 
 
+def is_vault(dataset: str) -> bool:
+    """An OG-MARL Vault is named <name>.vlt/<uid>."""
+    return os.path.basename(os.path.dirname(os.path.normpath(dataset))).endswith(".vlt")
+
+
 def check(task: str, dataset: str):
     """Whether `load(task, dataset)` can start, without building anything: the task is known, a file exists,
     and a dataset name has every behaviour policy it is rolled out of. Raises ValueError with one line."""
@@ -290,6 +295,10 @@ def check(task: str, dataset: str):
     if dataset.endswith((".hdf5", ".h5", ".npz")):
         if not os.path.isfile(dataset):
             raise ValueError(f"--dataset {dataset}: no such file")
+        return
+    if is_vault(dataset):
+        if not os.path.isfile(os.path.join(dataset, "metadata.json")):
+            raise ValueError(f"--dataset {dataset}: no Vault there (no metadata.json); give <name>.vlt/<uid>")
         return
     if dataset not in MIXTURES and dataset not in QUALITIES:
         raise unknown_dataset(dataset)
@@ -311,10 +320,11 @@ def refuse_unusable(dataset: Dataset, source: str):
 
 
 def load(task: str, dataset: str, episodes: int | None = None, seed: int = 0) -> Dataset:
-    """A paper dataset by quality or mixture name, or a file (.npz of `save`, or a published .hdf5)."""
+    """A paper dataset by quality or mixture name, or a file (.npz of `save`, a published .hdf5, or an OG-MARL
+    Vault <name>.vlt/<uid>)."""
     envs.parse_task(task)  # unknown task: clear error first
-    if dataset.endswith((".hdf5", ".h5")):
-        loaded = load_hdf5(dataset, task)
+    if dataset.endswith((".hdf5", ".h5")) or is_vault(dataset):
+        loaded = load_vault(dataset, task) if is_vault(dataset) else load_hdf5(dataset, task)
         refuse_unusable(loaded, dataset)
         return loaded
     if dataset.endswith(".npz"):
@@ -409,6 +419,11 @@ def load_hdf5(path: str, task: str) -> Dataset:
         if missing:
             raise ValueError(f"{path}: missing keys {missing}; OMIGA and B3C files hold s, o, a, r, d")
         s, o, a, r, d = (np.asarray(f[k], np.float32) for k in ("s", "o", "a", "r", "d"))
+    return published_rows(s, o, a, r, d, task, path)
+
+
+def published_rows(s, o, a, r, d, task: str, path: str) -> Dataset:
+    """The rows of a published file's arrays (see load_hdf5): B3C's when o is (D, T, N, obs), else OMIGA's."""
     refuse_non_finite({"s": s, "o": o, "a": a, "r": r, "d": d}, path)
     env = _sizes(task)
     N, S = env.n_agents, env.state_dim
@@ -452,6 +467,51 @@ def load_hdf5(path: str, task: str) -> Dataset:
     keep = ~done[:, None, None]
     return Dataset(state=s, obs=o, action=a * keep, reward=r * ~done, terminated=terminated,
                    truncated=np.zeros_like(done), last=done, info=info)
+
+
+VAULT_KEYS = {"observations": "o", "actions": "a", "rewards": "r", "terminals": "d", "truncations": "d",
+              "infos.state": "s"}  # the leaves of an OG-MARL Vault and what they are in OMIGA's files
+
+
+def load_vault(path: str, task: str) -> Dataset:
+    """An OG-MARL Vault, `<name>.vlt/<uid>` as flashbax writes it: metadata.json (the shape and dtype of every
+    leaf), one zarr array per leaf (B, time, ...) in an OCDBT key-value store, and `vault_index`, the length
+    of the time axis written so far. Read with tensorstore alone (no JAX, no flashbax), cut at vault_index,
+    each batch entry's sequence after the other, and then read as an OMIGA file (load_hdf5): a step whose
+    terminal or truncation flag is set is an episode's final observation, and OMIGA's z-scored
+    observations give back the raw state for the critics and mixers."""
+    import tensorstore as ts
+
+    try:
+        with open(os.path.join(path, "metadata.json")) as f:
+            structure = json.load(f)["structure_shape"]
+    except (OSError, ValueError, KeyError) as error:
+        raise ValueError(f"{path}: not a Vault (no readable metadata.json with a structure_shape: {error})") from None
+    leaves, stack = [], [("", structure)]  # "infos.state" for {"infos": {"state": ...}}
+    while stack:
+        prefix, tree = stack.pop()
+        for key, value in tree.items():
+            if isinstance(value, dict):
+                stack.append((f"{prefix}{key}.", value))
+            else:
+                leaves.append(f"{prefix}{key}")
+    missing = [key for key in VAULT_KEYS if key not in leaves]
+    if missing:
+        raise ValueError(f"{path}: the Vault lacks {missing} (it has {sorted(leaves)}); an OMIGA MaMuJoCo Vault "
+                         f"holds {sorted(VAULT_KEYS)}")
+
+    def read(name: str, length: int | None = None) -> np.ndarray:
+        spec = {"driver": "zarr", "kvstore": {"driver": "ocdbt", "base": f"file://{os.path.abspath(path)}",
+                                              "path": f"{name}." if name != "vault_index" else name}}
+        store = ts.open(spec).result()
+        return np.asarray(store[:, :length].read().result() if length is not None else store.read().result())
+
+    length = int(read("vault_index")[0])
+    arrays = {key: read(key, length) for key in VAULT_KEYS}
+    flat = {key: x.reshape((-1,) + x.shape[2:]).astype(np.float32) for key, x in arrays.items()}  # (B T, ...)
+    end = (flat["terminals"] + flat["truncations"]).reshape(len(flat["terminals"]), -1).max(1)  # any agent's flag
+    team_reward = flat["rewards"].reshape(len(end), -1).mean(1)  # every agent gets the team reward
+    return published_rows(flat["infos.state"], flat["observations"], flat["actions"], team_reward, end, task, path)
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -144,6 +144,37 @@ def assert_reload_gives_identical_actions(module, learner, buffer, path):
     assert saved["iteration"] == 3 and torch.equal(actor.act(obs), learner.actor.act(obs))
 
 
+def write_vault(base, leaves: dict, vault_index: int):
+    """An OG-MARL Vault as flashbax writes one: metadata.json with every leaf's shape and dtype, each leaf a zarr
+    array (B, time, ...) in an OCDBT key-value store under base (named by its path and a dot: "infos.state."),
+    the time axis of flashbax's upper bound, and vault_index, the length written."""
+    import tensorstore as ts
+
+    os.makedirs(base)
+    shapes, dtypes, flat = {}, {}, {}
+    stack = [("", leaves, shapes, dtypes)]
+    while stack:
+        prefix, tree, shape_tree, dtype_tree = stack.pop()
+        for key, value in tree.items():
+            if isinstance(value, dict):
+                shape_tree[key], dtype_tree[key] = {}, {}
+                stack.append((f"{prefix}{key}.", value, shape_tree[key], dtype_tree[key]))
+            else:
+                shape_tree[key], dtype_tree[key], flat[f"{prefix}{key}."] = str(value.shape), value.dtype.name, value
+    with open(os.path.join(base, "metadata.json"), "w") as f:
+        json.dump({"version": 1.2, "structure_shape": shapes, "structure_dtype": dtypes}, f)
+
+    def spec(name):
+        return {"driver": "zarr", "kvstore": {"driver": "ocdbt", "base": f"file://{base}", "path": name}}
+
+    for name, x in flat.items():
+        store = ts.open(spec(name), dtype=x.dtype.name, shape=(x.shape[0], int(10e12), *x.shape[2:]),
+                        create=True).result()
+        store[:, :x.shape[1]].write(x).result()
+    index = ts.open(spec("vault_index"), dtype="int32", shape=(1,), create=True).result()
+    index.write(np.array([vault_index], np.int32)).result()
+
+
 def write_omiga(path, T=30, n_agents=6, state_dim=17, act_dim=1, drop=None, obs_width=None, form="published"):
     """An OMIGA-layout file of hc: the published form holds s and o both as omiga_obs(state), (T, N, S + N);
     the raw form holds the state (T, S) and the raw observations (T, N, S). d = 1 on rows 9 and 29."""

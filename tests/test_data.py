@@ -9,7 +9,7 @@ import pytest
 import torch
 
 import data
-from conftest import write_omiga
+from conftest import write_omiga, write_vault
 
 
 def test_rollout_layout_and_next_observation(policy_dir):
@@ -208,3 +208,42 @@ def test_bad_hdf5_files(tmp_path, problem, match):
     write_omiga(path, **problem)
     with pytest.raises(ValueError, match=match):
         data.load("hc", path)
+
+
+def omiga_vault(base, fields, extra_steps=5):
+    """The arrays of an OMIGA file (write_omiga) as an OG-MARL Vault of one batch entry, with extra_steps rows of
+    noise past vault_index (a reader must stop at the index) and a leaf the reader does not need."""
+    T, N = fields["o"].shape[:2]
+    pad = lambda x: np.concatenate([x, np.full((extra_steps,) + x.shape[1:], 7.0, x.dtype)])[None]  # noqa: E731
+    flags = np.repeat(fields["d"], N, -1).astype(np.float32)
+    write_vault(base, {"observations": pad(fields["o"].astype(np.float32)),
+                       "actions": pad(fields["a"].astype(np.float32)),
+                       "rewards": pad(np.repeat(fields["r"], N, -1).astype(np.float32)),
+                       "terminals": pad(flags), "truncations": pad(np.zeros_like(flags)),
+                       "infos": {"state": pad(fields["s"].astype(np.float32)),
+                                 "legals": pad(np.ones(fields["a"].shape, np.float32))}}, T)
+
+
+def test_an_og_marl_vault_reads_as_the_omiga_file_it_holds(tmp_path):
+    fields, state = write_omiga(str(tmp_path / "omiga.hdf5"))
+    vault = str(tmp_path / "hc_expert.vlt" / "20240101")
+    omiga_vault(vault, fields)
+    assert data.is_vault(vault) and not data.is_vault(str(tmp_path / "omiga.hdf5"))
+    read, expected = data.load("hc", vault), data.load("hc", str(tmp_path / "omiga.hdf5"))
+    for name in data.FIELDS:
+        np.testing.assert_allclose(getattr(read, name), getattr(expected, name), rtol=1e-6, err_msg=name)
+    np.testing.assert_allclose(read.state, state, rtol=1e-5, atol=1e-5)  # the raw state, recovered
+    assert read.info["obs_convention"] == "omiga"
+
+
+def test_a_vault_that_does_not_fit_is_refused_with_what_differs(tmp_path):
+    fields, _ = write_omiga(str(tmp_path / "omiga.hdf5"))
+    vault = str(tmp_path / "hc_expert.vlt" / "a")
+    omiga_vault(vault, fields)
+    with pytest.raises(ValueError, match="observations have 23 values per agent; task 'hop' has 11|key 'o' has shape"):
+        data.load("hop", vault)
+    write_vault(str(tmp_path / "other.vlt" / "b"), {"observations": np.zeros((1, 4, 6, 23), np.float32)}, 4)
+    with pytest.raises(ValueError, match=r"the Vault lacks \['actions'"):
+        data.load("hc", str(tmp_path / "other.vlt" / "b"))
+    with pytest.raises(ValueError, match="no Vault there"):
+        data.check("hc", str(tmp_path / "missing.vlt" / "c"))

@@ -101,6 +101,19 @@ def test_trains_on_a_published_omiga_file(tmp_path, script):
     assert in_effect["mixer_input"].startswith("agent 0's" if script == "b3c_coda.py" else "every agent's")
 
 
+def test_trains_on_an_og_marl_vault(tmp_path):
+    """`--dataset <name>.vlt/<uid>`: a Vault written as flashbax writes one trains from the command line."""
+    from test_data import omiga_vault
+
+    fields, _ = write_omiga(str(tmp_path / "omiga.hdf5"), T=300)
+    vault = str(tmp_path / "hc_expert.vlt" / "20240101")
+    omiga_vault(vault, fields)
+    result = run("omiga_coda.py", "--task", "hc", "--dataset", vault, "--iterations", "20", "--log-every", "10",
+                 "--eval-every", "20", "--eval-episodes", "1", "--hidden", "32", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "eval return" in result.stdout and (tmp_path / "runs" / "omiga_coda__hc__20240101__0" / "model.pt").exists()
+
+
 def received(actor, obs, messages, seed=0):
     """What the policy layer gets from the communication module under a message ablation."""
     got = []
