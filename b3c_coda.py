@@ -573,7 +573,7 @@ def evaluate_saved_model(args: Args):
         weights = torch.cat(attention)  # (steps x episodes running, N, N)
         entropy = -(weights * weights.clamp_min(1e-12).log()).sum(-1).mean(0)  # per receiving agent, in nats
         draw_attention_map(args.attention_map, weights.mean(0).numpy(), entropy.numpy(), envs.agent_names(task),
-                           f"{os.path.basename(os.path.dirname(os.path.abspath(args.eval_only)))}: {episodes} episodes")
+                           f"{run_folder_name(args.eval_only)}: {episodes} episodes")
         print(f"wrote {args.attention_map}: mean attention weights (rows: who listens) and attention entropy")
     if args.eval_output:
         write_text_atomic(args.eval_output, json.dumps({
@@ -775,6 +775,12 @@ def load_model(path: str, device: torch.device):
     actor = Actor(saved["n_agents"], saved["obs_dim"], saved["act_dim"], a.hidden, a.comm, a.message_dim, a.heads)
     actor.load_state_dict(saved["actor"])
     return actor.to(device).eval(), saved
+
+
+def run_folder_name(model_path: str) -> str:
+    """The run a model file belongs to: its folder, or the folder above a parked run's in_progress/."""
+    folder = os.path.dirname(os.path.abspath(model_path))
+    return os.path.basename(os.path.dirname(folder) if os.path.basename(folder) == "in_progress" else folder)
 
 
 def write_video(path: str, frames: list, task: str):
