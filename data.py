@@ -10,8 +10,8 @@ Layout. A dataset is a list of rows; each episode of L steps has L + 1 rows, the
 observation after its final step (no action). A transition is a row that is not such a final row, and
 its next observation is the following row. Per row: state (S,), obs (N, obs_dim), action (N, act_dim),
 team reward, and the end of the episode as two facts, terminated and truncated (a time limit is not a
-terminal). Published files are read as their official loaders read them (load_hdf5): in OMIGA's, a row
-with d = 1 is an episode's final row; in B3C's, every row with a next row is a transition.
+terminal). Published files are read as their official loaders read them (load_hdf5): in OMIGA's and B3C's, a
+row with d = 1 is an episode's final row, whose reward counts in the episode's return but starts no transition.
 
 Qualities (the paper's section 4.1): e, m, mr, m1, m2 are rolled out of the shipped behaviour policies
 (policies/<task>/<quality>.pt; mr from the series policies/<task>/mr/*.pt); me (OMIGA) is e and m
@@ -63,7 +63,7 @@ class Dataset:
     state: np.ndarray  # (R, S) float32
     obs: np.ndarray  # (R, N, obs_dim) float32
     action: np.ndarray  # (R, N, act_dim) float32, zero on final rows
-    reward: np.ndarray  # (R,) float32, reward of the transition starting at this row
+    reward: np.ndarray  # (R,) float32, reward of the transition starting at this row (final rows: see episode_returns)
     terminated: np.ndarray  # (R,) bool
     truncated: np.ndarray  # (R,) bool
     last: np.ndarray  # (R,) bool, row is an episode's final observation (not a transition)
@@ -82,11 +82,12 @@ class Dataset:
         return rows[rows + 1 < len(self.last)]
 
     def episode_returns(self) -> np.ndarray:
-        """Undiscounted return of every complete episode (those ending terminated or truncated)."""
-        ends = np.flatnonzero((self.terminated | self.truncated) & ~self.last)
-        cumulative = np.concatenate([[0.0], np.cumsum(self.reward * ~self.last, dtype=np.float64)])
-        starts = np.concatenate([[0], ends[:-1] + 1])
-        return cumulative[ends + 1] - cumulative[starts]
+        """Undiscounted return of every complete episode (those ending terminated or truncated): the sum of the
+        rewards on all its rows. A final row holds 0 in our datasets; a published file's final row keeps the
+        reward recorded on it, which the official loaders count in the dataset's mean and max return."""
+        cumulative = np.concatenate([[0.0], np.cumsum(self.reward, dtype=np.float64)])
+        parts = self.episodes()
+        return cumulative[[p.stop for p in parts]] - cumulative[[p.start for p in parts]]
 
     def episodes(self) -> list[slice]:
         """Row slices of the episodes, final rows included."""
@@ -410,8 +411,9 @@ def load_hdf5(path: str, task: str) -> Dataset:
     episode (the transition into it is terminal, and none starts from it) and the next row starts a new
     episode. Their `s` may be OMIGA's per-agent z-scored concat(state, one_hot(i)) (T, N, S + N), as the
     published files hold: the raw state is recovered exactly (raw_state) for the critics and mixers. A raw
-    `s`, (T, S) or per agent (T, N, S), is read as it is. B3C files: the step with d = 1 ends its episode
-    and is terminal; the steps after it are padding."""
+    `s`, (T, S) or per agent (T, N, S), is read as it is. B3C files (D, T, ...) are read the same way, each
+    episode's steps after its d = 1 step dropped as padding. The d = 1 row's reward counts in its episode's
+    return (the dataset's mean and max, for R* and the normalised score), as both official loaders count it."""
     import h5py
 
     with h5py.File(path, "r") as f:
@@ -459,13 +461,11 @@ def published_rows(s, o, a, r, d, task: str, path: str) -> Dataset:
     elif o.shape[-1] != env.obs_dim:
         raise ValueError(f"{path}: observations have {o.shape[-1]} values per agent; task {task!r} has {env.obs_dim}"
                          + (f" (or {S + N} in OMIGA's convention)" if fmt == "omiga" else ""))
+    # as both official loaders read it: a d = 1 row is a final row (it starts no transition, and its reward
+    # counts in its episode's return), and the transition into it is terminal
     done = d.astype(bool)
-    if fmt == "b3c":
-        return Dataset(state=s, obs=o, action=a, reward=r, terminated=done, truncated=np.zeros_like(done),
-                       last=np.zeros_like(done), info=info)
-    terminated = np.append(done[1:], False) & ~done  # the transition into a d = 1 row is terminal
-    keep = ~done[:, None, None]
-    return Dataset(state=s, obs=o, action=a * keep, reward=r * ~done, terminated=terminated,
+    terminated = np.append(done[1:], False) & ~done
+    return Dataset(state=s, obs=o, action=a * ~done[:, None, None], reward=r, terminated=terminated,
                    truncated=np.zeros_like(done), last=done, info=info)
 
 

@@ -140,7 +140,8 @@ def test_omiga_hdf5(tmp_path, form):
     # is terminal, and the next row starts the next episode
     assert list(d.transitions) == list(range(9)) + list(range(10, 29))
     assert np.flatnonzero(d.terminated).tolist() == [8, 28] and np.flatnonzero(d.last).tolist() == [9, 29]
-    np.testing.assert_allclose(d.episode_returns(), [fields["r"][:9].sum(), fields["r"][10:29].sum()], rtol=1e-5)
+    # and the return of an episode counts every row's reward, its d = 1 row's too, as the official loader does
+    np.testing.assert_allclose(d.episode_returns(), [fields["r"][:10].sum(), fields["r"][10:30].sum()], rtol=1e-5)
 
 
 def test_raw_state_inverts_the_omiga_observation():
@@ -186,16 +187,24 @@ def test_non_finite_values_are_refused_with_key_and_row(tmp_path, tiny_hck1):
 
 
 def test_b3c_hdf5(tmp_path):
+    """Read as the official B3C loader reads its (episodes, steps, ...) files: the d = 1 step is the episode's
+    final row (no transition starts there, the one into it is terminal, its reward counts in the return);
+    the steps after it are padding and are dropped."""
     path = str(tmp_path / "HalfCheetah-6x1-obsk1-expert.hdf5")
     D, T, rng = 3, 5, np.random.default_rng(0)
     d = np.zeros((D, T, 1))
     d[:, -1] = 1
+    d[1, -1], d[1, 2] = 0, 1  # episode 1 ends at step 2; steps 3 and 4 are padding
+    r = rng.normal(size=(D, T, 1))
     with h5py.File(path, "w") as f:
         f["s"], f["o"] = rng.normal(size=(D, T, 17)), rng.normal(size=(D, T, 6, 4))
-        f["a"], f["r"], f["d"] = rng.uniform(-1, 1, (D, T, 6, 1)), rng.normal(size=(D, T, 1)), d
+        f["a"], f["r"], f["d"] = rng.uniform(-1, 1, (D, T, 6, 1)), r, d
     loaded = data.load("hc-k1", path)
-    assert loaded.obs.shape == (15, 6, 4) and loaded.terminated.sum() == 3 and loaded.terminated[4]
-    assert len(loaded.episode_returns()) == 3
+    assert loaded.obs.shape == (13, 6, 4)
+    assert np.flatnonzero(loaded.last).tolist() == [4, 7, 12]
+    assert np.flatnonzero(loaded.terminated).tolist() == [3, 6, 11]
+    assert loaded.transitions.tolist() == [0, 1, 2, 3, 5, 6, 8, 9, 10, 11]
+    np.testing.assert_allclose(loaded.episode_returns(), [r[0].sum(), r[1, :3].sum(), r[2].sum()], rtol=1e-5)
 
 
 @pytest.mark.parametrize("problem, match", [
