@@ -20,7 +20,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from itertools import product
 from typing import Literal
 
@@ -44,6 +44,7 @@ class Spec:
     obs_convention: str = "raw"
     iterations: int | None = None  # None: the sweep's --iterations and --eval-every
     eval_every: int | None = None
+    rerun: bool = False  # the same setting and seed as a committed run, recorded apart (results/reruns/)
 
     @property
     def name(self) -> str:
@@ -55,7 +56,11 @@ class Spec:
             name += f"__obs_{self.obs_convention}"
         if self.iterations is not None:
             name += f"__iterations{self.iterations}"
-        return name
+        return name + ("__rerun" if self.rerun else "")
+
+    def record(self, results_dir: str) -> str:
+        """Where the run's record goes: results/<run>/, or results/reruns/<run>/ for a rerun."""
+        return os.path.join(results_dir, "reruns" if self.rerun else "", self.name)
 
     def schedule(self, iterations: int, eval_every: int) -> tuple[int, int]:
         """The run's iterations and evaluation interval: its own, else the sweep's."""
@@ -102,7 +107,7 @@ TIER_3_TABLE_2_ALPHA = {("hc-k1", "m2"): 4, ("hc-k0", "m1-m2"): 1}
 # partially observable MuJoCo cases run by tier1 and tier2 (and hc-k1 m2 at Table 2's alpha by tier3)
 PARTIAL_CASES_RUN = {("hc-k1", "e-m1"), ("hc-k1", "e-m2"), ("sw-k0", "e-m2"), ("hc-k0", "m1-m2"), ("hc-k1", "e"),
                      ("hc-k1", "m2")}
-SUITES = ("tier1", "tier2", "tier3", "obs", "headline-1e6", "omiga-full", "b3c-partial")
+SUITES = ("tier1", "tier2", "tier3", "obs", "headline-1e6", "omiga-full", "b3c-partial", "reruns")
 
 
 def suite(name: str) -> list[Spec]:
@@ -126,6 +131,10 @@ def suite(name: str) -> list[Spec]:
     if name == "b3c-partial":  # B3C on the partially observable MuJoCo cases that tier 1 and 2 do not hold
         partial = [(t, d) for t in ("hc-k0", "hc-k1", "sw-k0") for d in ("e", "m1", "m2", "e-m1", "e-m2", "m1-m2")]
         return grid(["b3c"], [case for case in partial if case not in PARTIAL_CASES_RUN], (0,))
+    if name == "reruns":  # seed 0 again of the +CODA cases committed before runs kept their final actor
+        committed = suite("tier1") + suite("tier2") + suite("tier3") + grid(["omiga"], [("hc-k1", "e")], (0,))
+        return list(dict.fromkeys(replace(spec, rerun=True) for spec in committed
+                                  if spec.comm and spec.seed == 0 and spec.alpha is None))
     raise ValueError(f"unknown suite {name!r}: {', '.join(SUITES)}")
 
 
@@ -204,7 +213,7 @@ def copy_atomic(source: str, target: str):
 def collect(spec: Spec, workdir: str, results_dir: str, eval_episodes: int = 0):
     """Copy a finished run's record to results/<run>/: run.json, args.md, dataset.json and metrics.csv, and for
     a +CODA run its final actor (actor.pt) and message ablations (messages.json)."""
-    run_dir, target = os.path.join(workdir, "runs", spec.name), os.path.join(results_dir, spec.name)
+    run_dir, target = os.path.join(workdir, "runs", spec.name), spec.record(results_dir)
     os.makedirs(target, exist_ok=True)
     for name in ("run.json", "args.md", "dataset.json", "metrics.csv"):  # metrics.csv last: it marks the record
         copy_atomic(os.path.join(run_dir, name), os.path.join(target, name))
@@ -231,7 +240,7 @@ def copy_present(source: str, target: str):
 def park(spec: Spec, workdir: str, results_dir: str) -> bool:
     """Copy an unfinished run's checkpoint and record to results/<run>/in_progress/, so that a sweep on another
     machine, or after runs/ is gone, resumes it instead of starting again. False if it has no checkpoint."""
-    run_dir, parked = os.path.join(workdir, "runs", spec.name), os.path.join(results_dir, spec.name, "in_progress")
+    run_dir, parked = os.path.join(workdir, "runs", spec.name), os.path.join(spec.record(results_dir), "in_progress")
     if not os.path.exists(os.path.join(run_dir, "checkpoint.pt")):
         return False
     copy_present(run_dir, parked)
@@ -240,7 +249,7 @@ def park(spec: Spec, workdir: str, results_dir: str) -> bool:
 
 def unpark(spec: Spec, workdir: str, results_dir: str):
     """A parked run whose runs/ folder holds no checkpoint goes back there, to be resumed."""
-    run_dir, parked = os.path.join(workdir, "runs", spec.name), os.path.join(results_dir, spec.name, "in_progress")
+    run_dir, parked = os.path.join(workdir, "runs", spec.name), os.path.join(spec.record(results_dir), "in_progress")
     parked_checkpoint, run_checkpoint = os.path.join(parked, "checkpoint.pt"), os.path.join(run_dir, "checkpoint.pt")
     if os.path.exists(parked_checkpoint) and not os.path.exists(run_checkpoint):
         copy_present(parked, run_dir)
@@ -248,15 +257,15 @@ def unpark(spec: Spec, workdir: str, results_dir: str):
 
 def status(spec: Spec, workdir: str, results_dir: str, iterations: int) -> str:
     iterations = spec.iterations or iterations
-    if finished(os.path.join(results_dir, spec.name), iterations) and \
-            (not spec.comm or os.path.exists(os.path.join(results_dir, spec.name, "messages.json"))):
+    if finished(spec.record(results_dir), iterations) and \
+            (not spec.comm or os.path.exists(os.path.join(spec.record(results_dir), "messages.json"))):
         return "done"
     done = evaluations(os.path.join(workdir, "runs", spec.name))
     if done and done[-1][0] >= iterations:
         return "trained"
     if done:
         return f"partial ({done[-1][0]:,})"
-    parked = evaluations(os.path.join(results_dir, spec.name, "in_progress"))
+    parked = evaluations(os.path.join(spec.record(results_dir), "in_progress"))
     return f"parked ({parked[-1][0]:,})" if parked else "todo"
 
 
@@ -281,8 +290,8 @@ def run_one(spec: Spec, workdir: str, results_dir: str, iterations: int, eval_ev
         if not finished(run_dir, iterations):
             raise ValueError(f"{run_dir}/metrics.csv does not reach iteration {iterations:,}")
         collect(spec, workdir, results_dir, eval_episodes)
-        shutil.rmtree(os.path.join(results_dir, spec.name, "in_progress"), ignore_errors=True)
-        done = evaluations(os.path.join(results_dir, spec.name))
+        shutil.rmtree(os.path.join(spec.record(results_dir), "in_progress"), ignore_errors=True)
+        done = evaluations(spec.record(results_dir))
     except Exception as error:  # a failed collection or a refused record is reported like a failed run
         return {"name": spec.name, "ok": False, "seconds": time.time() - start,
                 "tail": f"{type(error).__name__}: {error}"}
@@ -296,8 +305,8 @@ def run_one(spec: Spec, workdir: str, results_dir: str, iterations: int, eval_ev
 @dataclass
 class Args:
     suite: str | None = None
-    """a named grid (tier1, tier2, tier3, obs, headline-1e6, omiga-full, b3c-partial; RESULTS.md); or give the grid
-    with the options below"""
+    """a named grid (tier1, tier2, tier3, obs, headline-1e6, omiga-full, b3c-partial, reruns; RESULTS.md); or give
+    the grid with the options below"""
     algorithms: tuple[Literal["b3c", "omiga"], ...] = ("b3c",)
     """algorithms of an ad-hoc grid"""
     tasks: tuple[str, ...] = ()

@@ -91,6 +91,21 @@ def test_report_tables_and_aggregates(study):
         assert f"(results/figures/{figure})" in text and (study / "figures" / figure).exists()
 
 
+def test_a_rerun_is_reported_beside_its_run_and_not_pooled(study):
+    """A rerun (results/reruns/) of seed 0 with the fair ablations: its own row in the message table and its score
+    beside the committed run's, while Table 1 keeps the three committed seeds."""
+    before, _, _ = results.report(str(study), reps=200)
+    write_run(study / "reruns", "b3c_coda__hc-k1__e-m2__0__rerun", "hc-k1", "e-m2", 0, [500, 2000, 2900, 2900, 2900],
+              True, messages={"own": [2900.0, 5.0], "others-shuffled": [2800.0, 9.0], "others-mean": [2850.0, 7.0],
+                              "self-only": [1000.0, 3.0]})
+    text, _, _ = results.report(str(study), reps=200)
+    table_1 = lambda t: t.split("## Table 1: returns")[1].split("## Aggregates")[0]  # noqa: E731
+    assert table_1(text) == table_1(before)
+    assert "| b3c_coda__hc-k1__e-m2__0__rerun | partial | 1100.0 | 2900.0 | 2800.0 | 2850.0 | 1000.0 | - | - |" in text
+    assert "| b3c_coda__hc-k1__e-m2__0__rerun | 3000.0 | 2900.0 |" in text
+    assert "| reruns | 1/10 |" in text
+
+
 def test_aggregates_take_the_largest_block_of_cases_by_seeds(study):
     """A case with one seed of each variant must not cut the other cases down to one seed each."""
     write_run(study, "b3c__sw-k0__e-m2__0", "sw-k0", "e-m2", 0, [100, 200, 300], False)

@@ -16,7 +16,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 def test_every_suite_compares_like_with_like():
     """Every run name is unique, and every case of every suite runs both variants on the same seeds."""
-    for name in sweep.SUITES:
+    for name in set(sweep.SUITES) - {"reruns"}:  # a rerun pairs with the committed runs (the next test)
         specs = sweep.suite(name)
         assert len({s.name for s in specs}) == len(specs), name
         variants = {}
@@ -36,6 +36,19 @@ def test_every_suite_compares_like_with_like():
 
     for (task, dataset), alpha in sweep.TIER_3_TABLE_2_ALPHA.items():  # the copy results.py reads without torch
         assert b3c_coda.paper_alpha_m(task, dataset)[0] == alpha
+
+
+def test_reruns_repeat_committed_coda_runs_and_are_recorded_apart(tmp_path):
+    committed = {s.name: s for name in ("tier1", "tier2", "tier3") for s in sweep.suite(name)}
+    committed["omiga_coda__hc-k1__e__0"] = sweep.Spec("omiga", True, "hc-k1", "e", 0)
+    reruns = sweep.suite("reruns")
+    assert len({s.name for s in reruns}) == len(reruns) == 10
+    for spec in reruns:
+        original = committed[spec.name.removesuffix("__rerun")]
+        assert spec.comm and spec.seed == 0  # the same command but for the run's name
+        assert [a.removesuffix("__rerun") for a in spec.command(1, 1)] == original.command(1, 1)
+        assert spec.record(str(tmp_path)) == str(tmp_path / "reruns" / spec.name)
+        assert original.record(str(tmp_path)) == str(tmp_path / original.name)
 
 
 def test_the_study_suites_cover_the_cases_the_paper_claims_about():
