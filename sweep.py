@@ -10,7 +10,9 @@ would choose (plus `__alpha<value>` off Table 2's alpha, `__obs_<convention>` of
 finished run is skipped, an unfinished one resumes from its checkpoint, and a failed one is reported with the
 tail of its log while the rest go on. When a run finishes, its run.json, metrics.csv, args.md and dataset.json are
 copied to results/<run>/; a +CODA run also commits its final actor (actor.pt, float16) and its returns under the
-message ablations (messages.json). `python results.py` then writes RESULTS.md from results/.
+message ablations (messages.json). A rerun (`--suite reruns`: a committed run's setting and seed again, under the
+name plus `__rerun`) is recorded in results/reruns/<run>/ instead. `python results.py` then writes RESULTS.md
+from results/.
 """
 
 import json
