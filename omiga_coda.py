@@ -103,7 +103,8 @@ class Args:
     grad_clip: float = 1.0
     """gradient norm clip"""
     action_eps: float = 1e-3
-    """data actions are clamped to +-(1 - action_eps) before atanh (official OMIGA: 1e-7; docs/omiga_coda.md, Deviations)"""
+    """data actions are clamped to +-(1 - action_eps) before atanh (official OMIGA: 1e-7; why not here: the
+    Deviations of docs/omiga_coda.md)"""
     hidden: int = 256
     """width of the policy, Q and V layers"""
     mixer_hidden: int = 64
