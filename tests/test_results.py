@@ -106,6 +106,14 @@ def test_a_rerun_is_reported_beside_its_run_and_not_pooled(study):
     assert "| reruns | 1/10 |" in text
 
 
+def test_a_parked_run_shows_its_evaluations_so_far_and_no_score(study):
+    write_run(study / "b3c__hc-k1__e-m2__0__iterations1000000", "in_progress", "hc-k1", "e-m2", 0, [1500.0, 1600.0],
+              False, iterations=1_000_000, eval_every=50_000)
+    text, _, _ = results.report(str(study), reps=200)
+    assert "- b3c__hc-k1__e-m2__0__iterations1000000: 1500.0 at 50,000, 1600.0 at 100,000" in text
+    assert "No 1e6 run has finished yet" in text and "| headline-1e6 | 0/2 |" in text
+
+
 def test_aggregates_take_the_largest_block_of_cases_by_seeds(study):
     """A case with one seed of each variant must not cut the other cases down to one seed each."""
     write_run(study, "b3c__sw-k0__e-m2__0", "sw-k0", "e-m2", 0, [100, 200, 300], False)
