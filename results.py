@@ -365,6 +365,11 @@ def improvements(table: dict, reps: int) -> dict:
     return out
 
 
+def interval(lo: float, hi: float, seeds: int) -> str:
+    """A 95 % interval; a bootstrap over one seed per case resamples nothing, so it gives none."""
+    return f"[{lo:.3f}, {hi:.3f}]" if seeds > 1 else "(one seed: no interval)"
+
+
 def aggregates(table: dict, reps: int, improvement: dict) -> str:
     """rliable's IQM and mean of normalised scores per group, and the probability of improvement."""
     from rliable import metrics
@@ -377,12 +382,13 @@ def aggregates(table: dict, reps: int, improvement: dict) -> str:
     for (observability, family), (cases, scores) in groups.items():
         for column, matrix in scores.items():
             (iqm, mean), ((iqm_lo, mean_lo), (iqm_hi, mean_hi)) = rliable_estimates(matrix, aggregate, reps)
-            lines.append(f"| {observability} | {LABELS[column]} | {len(cases)} x {matrix.shape[0]} | "
-                         f"{iqm:.3f} [{iqm_lo:.3f}, {iqm_hi:.3f}] | {mean:.3f} [{mean_lo:.3f}, {mean_hi:.3f}] |")
+            seeds = matrix.shape[0]
+            lines.append(f"| {observability} | {LABELS[column]} | {len(cases)} x {seeds} | "
+                         f"{iqm:.3f} {interval(iqm_lo, iqm_hi, seeds)} | {mean:.3f} {interval(mean_lo, mean_hi, seeds)} |")
     lines += ["", "| observability | probability of improvement P(X+CODA > X) [95 % CI] | cases x seeds | "
                   "same-seed pairs won by X+CODA |", "|---|---|---|---|"]
     for (observability, family), e in improvement.items():
-        lines.append(f"| {observability}, X = {LABELS[family]} | {e['p']:.3f} [{e['lo']:.3f}, {e['hi']:.3f}] | "
+        lines.append(f"| {observability}, X = {LABELS[family]} | {e['p']:.3f} {interval(e['lo'], e['hi'], e['seeds'])} | "
                      f"{e['cases']} x {e['seeds']} | {e['pairs'][0]} of {e['pairs'][1]} |")
     return "\n".join(lines) + "\n"
 
@@ -668,7 +674,7 @@ def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlati
 
     def improvement_row(claim, key, of, gain_expected):
         e = improvement.get(key)
-        evidence = (f"P(X+CODA > X) = {e['p']:.3f} [{e['lo']:.3f}, {e['hi']:.3f}]; X+CODA wins {e['pairs'][0]} of "
+        evidence = (f"P(X+CODA > X) = {e['p']:.3f} {interval(e['lo'], e['hi'], e['seeds'])}; X+CODA wins {e['pairs'][0]} of "
                     f"{e['pairs'][1]} same-seed pairs" if e else "-")
         size = f"{e['cases']} x {e['seeds']}" if e else "0"
         return f"| {claim} | {evidence} | {size} | {interval_verdict(e, 0.5, e['cases'] if e else 0, of, gain_expected)} |"

@@ -114,6 +114,17 @@ def test_a_parked_run_shows_its_evaluations_so_far_and_no_score(study):
     assert "No 1e6 run has finished yet" in text and "| headline-1e6 | 0/2 |" in text
 
 
+def test_one_seed_per_case_gives_no_interval(tmp_path):
+    """A stratified bootstrap over one run per case resamples nothing; its 'interval' is not shown as one."""
+    for task in ("hc-k1", "sw-k0"):
+        write_run(tmp_path, f"b3c__{task}__e-m2__0", task, "e-m2", 0, [100, 200, 300], False)
+        write_run(tmp_path, f"b3c_coda__{task}__e-m2__0", task, "e-m2", 0, [100, 200, 400], True)
+    table = results.by_case(results.read_runs(str(tmp_path)))
+    text = results.aggregates(table, 100, results.improvements(table, 100))
+    assert "| partial | B3C+CODA | 2 x 1 | 0.233 (one seed: no interval) | 0.233 (one seed: no interval) |" in text
+    assert "| partial, X = B3C | 1.000 (one seed: no interval) | 2 x 1 | 2 of 2 |" in text
+
+
 def test_aggregates_take_the_largest_block_of_cases_by_seeds(study):
     """A case with one seed of each variant must not cut the other cases down to one seed each."""
     write_run(study, "b3c__sw-k0__e-m2__0", "sw-k0", "e-m2", 0, [100, 200, 300], False)
