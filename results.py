@@ -622,7 +622,9 @@ def parked_text(parked: list[Run]) -> str:
     """The evaluations so far of each parked run (not scores: a run is scored at its end)."""
     lines = [f"- {r.name}: " + ", ".join(f"{e[1]:.1f} at {e[0]:,}" for e in r.evaluations) for r in parked
              if r.evaluations]
-    return "\nParked (`sweep.py --park`), to be resumed; evaluation returns so far, at iteration:\n\n" + "\n".join(lines) + "\n" if lines else ""
+    if not lines:
+        return ""
+    return "\nParked (`sweep.py --park`), to be resumed; evaluation returns so far, at iteration:\n\n" + "\n".join(lines) + "\n"
 
 
 def figure_3(sweep: dict, figures: str, plt) -> str:
