@@ -71,13 +71,15 @@ class Args:
     """continue training from runs/<run>/checkpoint.pt"""
     eval_only: str = ""
     """path of a model.pt to load and evaluate, without training"""
-    messages: MessageAblation = "own"
-    """with --eval-only: what the agents hear. own: as trained; others-shuffled / others-mean / self-only: every
-    agent keeps its own message and hears, from the other agents, what they send in another evaluation
-    environment, their mean over the environments, or nothing; output-shuffled / output-mean: the whole output
-    of the communication module (own message included) of another environment, or its mean"""
+    messages: tuple[MessageAblation, ...] = ("own",)
+    """with --eval-only: what the agents hear, one evaluation for each value given. own: as trained;
+    others-shuffled / others-mean / self-only: every agent keeps its own message and hears, from the other agents,
+    what they send in another evaluation environment, their mean over the environments, or nothing;
+    output-shuffled / output-mean: the whole output of the communication module (own message included) of another
+    environment, or its mean"""
     eval_output: str = ""
-    """with --eval-only: also write the evaluation (return mean and std, episodes, messages) to this JSON file"""
+    """with --eval-only: also write the evaluations (for each --messages value: return mean and std, normalised
+    score) to this JSON file"""
     capture_video: bool = False
     """an mp4 of the first deterministic evaluation episode under <run>/videos/: with --eval-only (and its
     --messages), or of the final evaluation of a training run"""
@@ -568,24 +570,31 @@ def train(args: Args):
 
 
 def evaluate_saved_model(args: Args):
-    """--eval-only: the actor of a model.pt on its task, with the received messages of --messages."""
+    """--eval-only: the actor of a model.pt on its task, once for each --messages value (what the agents hear)."""
     device = choose_device(args.device)
     actor, saved = load_model(args.eval_only, device)
     task = saved["args"]["task"]
     episodes = evaluation_episodes(args.eval_episodes, task)
     if args.attention_map and actor.comm is None:
         raise SystemExit(f"error: --attention-map: {args.eval_only} does not communicate (trained with --no-comm)")
-    attention, frames = [] if args.attention_map else None, [] if args.capture_video else None
-    try:  # an actor trained with --no-comm has no messages to replace
-        mean, std = evaluate(actor, task, episodes, args.seed, device, saved["obs_convention"], args.messages,
-                             attention, frames)
-    except ValueError as error:
-        raise SystemExit(f"error: {error}") from None
-    print(f"{args.eval_only} ({task}, messages {args.messages}): return {mean:.1f} +- {std:.1f} over {episodes} "
-          f"episodes, normalised score {mean / saved['dataset_return_mean']:.3f}")
-    if frames:
-        name = f"{os.path.splitext(os.path.basename(args.eval_only))[0]}_messages_{args.messages}.mp4"
-        write_video(os.path.join(os.path.dirname(os.path.abspath(args.eval_only)), "videos", name), frames, task)
+    if args.attention_map and len(args.messages) > 1:
+        raise SystemExit(f"error: --attention-map draws one evaluation: give one --messages value, not "
+                         f"{len(args.messages)}")
+    evaluations = {}
+    for messages in args.messages:
+        attention, frames = [] if args.attention_map else None, [] if args.capture_video else None
+        try:  # an actor trained with --no-comm has no messages to replace
+            mean, std = evaluate(actor, task, episodes, args.seed, device, saved["obs_convention"], messages,
+                                 attention, frames)
+        except ValueError as error:
+            raise SystemExit(f"error: {error}") from None
+        score = mean / saved["dataset_return_mean"]
+        evaluations[messages] = {"return_mean": mean, "return_std": std, "normalized_score": score}
+        print(f"{args.eval_only} ({task}, messages {messages}): return {mean:.1f} +- {std:.1f} over {episodes} "
+              f"episodes, normalised score {score:.3f}")
+        if frames:
+            name = f"{os.path.splitext(os.path.basename(args.eval_only))[0]}_messages_{messages}.mp4"
+            write_video(os.path.join(os.path.dirname(os.path.abspath(args.eval_only)), "videos", name), frames, task)
     if args.attention_map:
         weights = torch.cat(attention)  # (steps x episodes running, N, N)
         entropy = -(weights * weights.clamp_min(1e-12).log()).sum(-1).mean(0)  # per receiving agent, in nats
@@ -593,9 +602,8 @@ def evaluate_saved_model(args: Args):
                            f"{run_folder_name(args.eval_only)}: {episodes} episodes")
         print(f"wrote {args.attention_map}: mean attention weights (rows: who listens) and attention entropy")
     if args.eval_output:
-        write_text_atomic(args.eval_output, json.dumps({
-            "model": args.eval_only, "task": task, "messages": args.messages, "episodes": episodes, "seed": args.seed,
-            "return_mean": mean, "return_std": std, "normalized_score": mean / saved["dataset_return_mean"]}, indent=1))
+        write_text_atomic(args.eval_output, json.dumps({"model": args.eval_only, "task": task, "episodes": episodes,
+                                                        "seed": args.seed, "evaluations": evaluations}, indent=1))
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -188,22 +188,20 @@ def commit_actor(run_dir: str, target: str) -> str:
 
 
 def message_scores(spec: Spec, actor: str, workdir: str, eval_episodes: int) -> dict:
-    """The committed actor's return under every message ablation (--eval-only --messages, written as JSON)."""
-    scores = {"actor": os.path.basename(actor)}
-    for messages in ABLATIONS:
-        output = os.path.join(workdir, "logs", f"{spec.name}.{messages}.json")
-        script = os.path.join(ROOT, SCRIPTS[spec.algorithm])
-        result = subprocess.run(child([sys.executable, script, "--eval-only", actor,
-                                       "--messages", messages, "--seed", str(spec.seed), "--threads", "1",
-                                       "--eval-episodes", str(eval_episodes), "--eval-output", output]),
-                                cwd=workdir, capture_output=True, text=True)
-        if result.returncode != 0:
-            raise RuntimeError(f"--eval-only {actor} --messages {messages} failed: {result.stderr.strip()[-500:]}")
-        with open(output) as f:
-            evaluation = json.load(f)
-        scores[messages] = [evaluation["return_mean"], evaluation["return_std"]]
-        scores["episodes"] = evaluation["episodes"]
-    return scores
+    """The committed actor's return under every message ablation (one --eval-only --messages ... run, as JSON)."""
+    output = os.path.join(workdir, "logs", f"{spec.name}.messages.json")
+    result = subprocess.run(child([sys.executable, os.path.join(ROOT, SCRIPTS[spec.algorithm]), "--eval-only", actor,
+                                   "--messages", *ABLATIONS, "--seed", str(spec.seed), "--threads", "1",
+                                   "--eval-episodes", str(eval_episodes), "--eval-output", output]),
+                            cwd=workdir, capture_output=True, text=True)
+    if result.returncode != 0:
+        raise RuntimeError(f"--eval-only {actor} --messages {' '.join(ABLATIONS)} failed: "
+                           f"{result.stderr.strip()[-500:]}")
+    with open(output) as f:
+        evaluation = json.load(f)
+    return {"actor": os.path.basename(actor), "episodes": evaluation["episodes"],
+            **{messages: [scores["return_mean"], scores["return_std"]]
+               for messages, scores in evaluation["evaluations"].items()}}
 
 
 def copy_atomic(source: str, target: str):

@@ -5,8 +5,6 @@ import csv
 import json
 import math
 import os
-import subprocess
-import sys
 
 import pytest
 import torch
@@ -14,13 +12,6 @@ import torch
 import b3c_coda
 import data
 from conftest import assert_reload_gives_identical_actions, run_warm
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-
-def run(*args, cwd):
-    return subprocess.run([sys.executable, os.path.join(ROOT, "b3c_coda.py"), *args, "--threads", "1"], cwd=cwd,
-                          capture_output=True, text=True, timeout=600)
 
 
 def test_td_target_clips_and_masks():
@@ -123,25 +114,26 @@ def read_metrics(run_dir):
 def test_short_run_saves_and_reloads(tiny_hck1, tmp_path, comm):
     model = str(tmp_path / "runs" / "short" / "model.pt")
     picture = str(tmp_path / "attention.png")
-    (code, _, err), (_, reload, _), (shuffled_code, shuffled, shuffled_err), (map_code, _, map_err) = run_warm(
-        "b3c_coda.py", [
-            [["--task", "hc-k1", "--dataset", tiny_hck1, comm, "--iterations", "40", "--log-every", "10",
-              "--eval-every", "40", "--eval-episodes", "2", "--hidden", "32", "--run-name", "short", "--threads", "1"],
-             None],
-            [["--eval-only", model, "--eval-episodes", "2", "--threads", "1"], None],
-            [["--eval-only", model, "--eval-episodes", "2", "--messages", "others-shuffled", "--threads", "1"], None],
-            [["--eval-only", model, "--eval-episodes", "2", "--attention-map", picture, "--threads", "1"], None]],
-        tmp_path)
+    evaluations = tmp_path / "evaluations.json"
+    (code, _, err), (evaluated_code, evaluated, evaluated_err), (map_code, _, map_err) = run_warm("b3c_coda.py", [
+        [["--task", "hc-k1", "--dataset", tiny_hck1, comm, "--iterations", "40", "--log-every", "10",
+          "--eval-every", "40", "--eval-episodes", "2", "--hidden", "32", "--run-name", "short", "--threads", "1"], None],
+        [["--eval-only", model, "--eval-episodes", "2", "--messages", "own", "others-shuffled",
+          "--eval-output", str(evaluations), "--threads", "1"], None],
+        [["--eval-only", model, "--eval-episodes", "2", "--attention-map", picture, "--threads", "1"], None]], tmp_path)
     assert code == 0, err
     rows = read_metrics(tmp_path / "runs" / "short")
     assert all(math.isfinite(float(r[k])) for r in rows for k in b3c_coda.B3C.metrics)
     trained_return = float(rows[-1]["eval_return_mean"])
-    assert f"return {trained_return:.1f}" in reload  # the reloaded actor takes the same actions
+    assert f"messages own): return {trained_return:.1f}" in evaluated  # the reloaded actor takes the same actions
     if comm == "--comm":
-        assert shuffled_code == 0 and "messages others-shuffled): return" in shuffled, shuffled_err
+        assert evaluated_code == 0 and "messages others-shuffled): return" in evaluated, evaluated_err
+        written = json.load(open(evaluations))
+        assert list(written["evaluations"]) == ["own", "others-shuffled"] and written["episodes"] == 2
+        assert written["evaluations"]["own"]["return_mean"] == pytest.approx(trained_return, abs=0.05)
         assert map_code == 0 and open(picture, "rb").read(8) == b"\x89PNG\r\n\x1a\n", map_err
     else:
-        assert shuffled_code != 0 and "does not communicate" in shuffled_err
+        assert evaluated_code != 0 and "does not communicate" in evaluated_err and not evaluations.exists()
         assert map_code != 0 and "does not communicate" in map_err and not os.path.exists(picture)
     card = json.load(open(tmp_path / "runs" / "short" / "dataset.json"))
     assert card["episodes"] == 4 and card["return_max"] == pytest.approx(data.card(data.load_npz(tiny_hck1))["return_max"])
@@ -158,14 +150,13 @@ def test_paper_defaults():
     assert b3c_coda.paper_alpha_m("pp-0.5", "e") == (8, 1)
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--task", "walker"], "unknown task 'walker'"),
-    (["--task", "hop", "--dataset", "TINY"], "another task"),
-    (["--task", "hc-k1", "--dataset", "expert"], "unknown dataset 'expert'"),
-])
-def test_bad_arguments_fail_clearly(tiny_hck1, tmp_path, args, message):
-    result = run(*[tiny_hck1 if a == "TINY" else a for a in args], "--iterations", "1", cwd=tmp_path)
-    assert result.returncode != 0 and message in result.stderr
+def test_bad_arguments_fail_clearly(tiny_hck1, tmp_path):
+    bad = [(["--task", "walker"], "unknown task 'walker'"),
+           (["--task", "hop", "--dataset", tiny_hck1], "another task"),
+           (["--task", "hc-k1", "--dataset", "expert"], "unknown dataset 'expert'")]
+    failed = run_warm("b3c_coda.py", [[args + ["--iterations", "1", "--threads", "1"], None] for args, _ in bad], tmp_path)
+    for (code, _, err), (_, message) in zip(failed, bad):
+        assert code != 0 and message in err, (message, err)
 
 
 def test_attention_weights_are_the_ones_the_module_uses():

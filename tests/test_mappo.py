@@ -12,14 +12,17 @@ import torch
 
 import envs
 import mappo
+from conftest import run_warm
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+TRAIN = ["--task", "pp-0.5", "--num-envs", "2", "--num-steps", "32", "--eval-every", "64", "--eval-episodes", "1",
+         "--update-epochs", "2", "--run-name", "t"]
+
+
 def train(cwd, *args):
-    common = ["--task", "pp-0.5", "--num-envs", "2", "--num-steps", "32", "--eval-every", "64",
-              "--eval-episodes", "1", "--update-epochs", "2", "--run-name", "t"]
-    return subprocess.run([sys.executable, os.path.join(ROOT, "mappo.py"), *common, *args], cwd=cwd,
+    return subprocess.run([sys.executable, os.path.join(ROOT, "mappo.py"), *TRAIN, *args], cwd=cwd,
                           capture_output=True, text=True, timeout=300)
 
 
@@ -40,14 +43,13 @@ def test_short_run_then_resume(tmp_path):
 
 
 def test_evaluate_flag_reports_the_deterministic_return(tmp_path):
-    assert train(tmp_path, "--total-steps", "64").returncode == 0
     path = str(tmp_path / "runs" / "t" / "policies" / "step_000000064.pt")
-    result = subprocess.run([sys.executable, os.path.join(ROOT, "mappo.py"), "--evaluate", path, "--eval-episodes", "2"],
-                            capture_output=True, text=True, timeout=300)
-    assert result.returncode == 0, result.stderr
+    jobs = [[TRAIN + ["--total-steps", "64"], None], [["--evaluate", path, "--eval-episodes", "2"], None]]
+    (trained, _, train_err), (code, out, err) = run_warm("mappo.py", jobs, tmp_path)
+    assert trained == 0 and code == 0, train_err + err
     actor, _ = mappo.load_policy(path)
     mean, std = mappo.evaluate(actor, "pp-0.5", 2, seed=123)  # the numbers docs/behaviour_policies.md reports
-    assert f"deterministic return {mean:.1f} +- {std:.1f} over 2 episodes" in result.stdout
+    assert f"deterministic return {mean:.1f} +- {std:.1f} over 2 episodes" in out
 
 
 def test_resume_without_checkpoint_fails_clearly(tmp_path):

@@ -3,9 +3,6 @@ short run with reload."""
 
 import csv
 import math
-import os
-import subprocess
-import sys
 
 import pytest
 import torch
@@ -13,8 +10,6 @@ import torch
 import data
 from conftest import assert_reload_gives_identical_actions, run_warm
 import omiga_coda
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def test_losses_by_hand_with_clamp_and_shift():
@@ -180,9 +175,9 @@ def test_short_run_is_finite_and_reloads(tiny_hck1, tmp_path, comm):
     assert f"return {float(rows[-1]['eval_return_mean']):.1f}" in reload  # the reloaded actor takes the same actions
 
 
-@pytest.mark.parametrize("action_eps", ["0", "1e-8"])
-def test_bad_action_eps_is_refused_before_any_work(tmp_path, action_eps):
-    result = subprocess.run([sys.executable, os.path.join(ROOT, "omiga_coda.py"), "--task", "hc-k1", "--dataset", "e",
-                             "--action-eps", action_eps], cwd=tmp_path, capture_output=True, text=True, timeout=120)
-    assert result.returncode != 0 and f"--action-eps {float(action_eps)}: must lie in (0, 1)" in result.stderr
+def test_bad_action_eps_is_refused_before_any_work(tmp_path):
+    refused = run_warm("omiga_coda.py", [[["--task", "hc-k1", "--dataset", "e", "--action-eps", action_eps], None]
+                                         for action_eps in ("0", "1e-8")], tmp_path)
+    for (code, _, err), action_eps in zip(refused, (0.0, 1e-8)):
+        assert code != 0 and f"--action-eps {action_eps}: must lie in (0, 1)" in err, err
     assert not (tmp_path / "runs").exists()
