@@ -5,14 +5,12 @@ anywhere and resumed gives the same record as one that was never stopped.)"""
 import inspect
 import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 import torch
 
-from conftest import write_omiga
+from conftest import run_warm, write_omiga
 
 import b3c_coda
 import data
@@ -52,19 +50,51 @@ def test_500_iterations_on_expert_data_learn_to_run(expert_hck1, module, comm):
     assert trained > untrained + 0.25 * buffer.return_mean, (untrained, trained, buffer.return_mean)  # 0.25 x 3400
 
 
-def run(script, *args, cwd):
-    return subprocess.run([sys.executable, os.path.join(ROOT, script), *args, "--threads", "1"], cwd=cwd,
-                          capture_output=True, text=True, timeout=600)
+def diverging_run(dataset):
+    return ["--task", "hc-k1", "--dataset", dataset, "--learning-rate", "1e6", "--iterations", "100",
+            "--log-every", "10", "--eval-every", "10", "--eval-episodes", "1", "--hidden", "32", "--run-name", "d",
+            "--threads", "1"]
+
+
+def short_run(dataset, *extra):
+    return ["--task", "hc", "--dataset", dataset, "--iterations", "20", "--log-every", "10", "--eval-every", "20",
+            "--eval-episodes", "1", "--hidden", "32", "--threads", "1", *extra]
 
 
 @pytest.mark.parametrize("script", ["b3c_coda.py", "omiga_coda.py"])
-def test_divergence_stops_the_run_with_one_message_and_saves_nothing(tiny_hck1, tmp_path, script):
-    result = run(script, "--task", "hc-k1", "--dataset", tiny_hck1, "--learning-rate", "1e6", "--iterations", "100",
-                 "--log-every", "10", "--eval-every", "10", "--eval-episodes", "1", "--hidden", "32", "--run-name", "d",
-                 cwd=tmp_path)
-    assert result.returncode != 0 and "Traceback" not in result.stderr
-    assert "training diverged at iteration 10:" in result.stderr and "not finite" in result.stderr
+def test_divergence_stops_clearly_and_published_files_train(tiny_hck1, tmp_path, script):
+    """A diverging run stops with one message and saves nothing. A file as OMIGA publishes it (s and o both
+    per-agent z-scored, (T, 6, 23)) trains from the command line, and evaluation feeds the policies the same
+    convention; omiga_coda.py also trains on an OG-MARL Vault (`--dataset <name>.vlt/<uid>`) as flashbax writes one."""
+    from test_data import omiga_vault
+
+    path = str(tmp_path / "HalfCheetah-v2-6x1-expert.hdf5")
+    fields, _ = write_omiga(path, T=300)
+    vault = str(tmp_path / "hc_expert.vlt" / "20240101")
+    omiga_vault(vault, fields)
+    jobs = [[diverging_run(tiny_hck1), None], [short_run(path, "--run-name", "p"), None]]
+    jobs += [[short_run(vault), None]] if script == "omiga_coda.py" else []
+    diverged, published, *from_vault = run_warm(script, jobs, tmp_path)
+
+    code, _, err = diverged
+    assert code != 0 and "Traceback" not in err
+    assert "training diverged at iteration 10:" in err and "not finite" in err
     assert not (tmp_path / "runs" / "d" / "model.pt").exists() and not (tmp_path / "runs" / "d" / "checkpoint.pt").exists()
+
+    code, out, err = published
+    assert code == 0 and "eval return" in out, err
+    assert torch.load(tmp_path / "runs" / "p" / "model.pt", weights_only=True)["obs_convention"] == "omiga"
+    # the mixer sees what the official code's sees: agent 0's vector (B3C) or all six side by side (OMIGA), 23 each
+    learner = torch.load(tmp_path / "runs" / "p" / "checkpoint.pt", weights_only=True)["learner"]
+    mixer_in = learner["critic"]["hyper_b1.weight"].shape[1] if script == "b3c_coda.py" else \
+        learner["mixer"]["body.0.weight"].shape[1]
+    assert mixer_in == (23 if script == "b3c_coda.py" else 6 * 23)
+    in_effect = json.load(open(tmp_path / "runs" / "p" / "run.json"))["in_effect"]
+    assert in_effect["mixer_input"].startswith("agent 0's" if script == "b3c_coda.py" else "every agent's")
+
+    for code, out, err in from_vault:
+        assert code == 0 and "eval return" in out, err
+        assert (tmp_path / "runs" / "omiga_coda__hc__20240101__0" / "model.pt").exists()
 
 
 def test_divergence_message_names_the_last_good_checkpoint():
@@ -79,39 +109,6 @@ def test_divergence_message_names_the_last_good_checkpoint():
         network.weight[0, 0] = float("inf")  # the last step of a window can break the weights before any loss shows it
     with pytest.raises(SystemExit, match="the weights not finite"):
         b3c_coda.stop_if_diverged({"critic_loss": 1.0}, [network], 30, "runs/r/checkpoint.pt", 20)
-
-
-@pytest.mark.parametrize("script", ["b3c_coda.py", "omiga_coda.py"])
-def test_trains_on_a_published_omiga_file(tmp_path, script):
-    """A file as OMIGA publishes it (s and o both per-agent z-scored, (T, 6, 23)) trains from the command line,
-    and evaluation feeds the policies the same convention."""
-    path = str(tmp_path / "HalfCheetah-v2-6x1-expert.hdf5")
-    write_omiga(path, T=300)
-    result = run(script, "--task", "hc", "--dataset", path, "--iterations", "20", "--log-every", "10",
-                 "--eval-every", "20", "--eval-episodes", "1", "--hidden", "32", "--run-name", "p", cwd=tmp_path)
-    assert result.returncode == 0, result.stderr
-    assert "eval return" in result.stdout
-    assert torch.load(tmp_path / "runs" / "p" / "model.pt", weights_only=True)["obs_convention"] == "omiga"
-    # the mixer sees what the official code's sees: agent 0's vector (B3C) or all six side by side (OMIGA), 23 each
-    learner = torch.load(tmp_path / "runs" / "p" / "checkpoint.pt", weights_only=True)["learner"]
-    mixer_in = learner["critic"]["hyper_b1.weight"].shape[1] if script == "b3c_coda.py" else \
-        learner["mixer"]["body.0.weight"].shape[1]
-    assert mixer_in == (23 if script == "b3c_coda.py" else 6 * 23)
-    in_effect = json.load(open(tmp_path / "runs" / "p" / "run.json"))["in_effect"]
-    assert in_effect["mixer_input"].startswith("agent 0's" if script == "b3c_coda.py" else "every agent's")
-
-
-def test_trains_on_an_og_marl_vault(tmp_path):
-    """`--dataset <name>.vlt/<uid>`: a Vault written as flashbax writes one trains from the command line."""
-    from test_data import omiga_vault
-
-    fields, _ = write_omiga(str(tmp_path / "omiga.hdf5"), T=300)
-    vault = str(tmp_path / "hc_expert.vlt" / "20240101")
-    omiga_vault(vault, fields)
-    result = run("omiga_coda.py", "--task", "hc", "--dataset", vault, "--iterations", "20", "--log-every", "10",
-                 "--eval-every", "20", "--eval-episodes", "1", "--hidden", "32", cwd=tmp_path)
-    assert result.returncode == 0, result.stderr
-    assert "eval return" in result.stdout and (tmp_path / "runs" / "omiga_coda__hc__20240101__0" / "model.pt").exists()
 
 
 def received(actor, obs, messages, seed=0):
