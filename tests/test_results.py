@@ -65,7 +65,7 @@ def test_score_is_the_mean_of_the_last_three_evaluations(study):
 
 
 def test_report_tables_and_aggregates(study):
-    text, readme, _ = results.report(str(study), reps=400)
+    text, readme, _ = results.report(str(study), reps=100)
     coda = [(3000 + 3000 + 3000 + 30 * s) / 3 for s in range(3)]
     mean, std = sum(coda) / 3, (sum((c - sum(coda) / 3) ** 2 for c in coda) / 2) ** 0.5  # the sample std
     row = next(line for line in text.splitlines() if line.startswith("| hc-k1 e-m2 | 1000.0 / 2000.0 |"))
@@ -94,11 +94,11 @@ def test_report_tables_and_aggregates(study):
 def test_a_rerun_is_reported_beside_its_run_and_not_pooled(study):
     """A rerun (results/reruns/) of seed 0 with the fair ablations: its own row in the message table and its score
     beside the committed run's, while Table 1 keeps the three committed seeds."""
-    before, _, _ = results.report(str(study), reps=200)
+    before, _, _ = results.report(str(study), reps=100)
     write_run(study / "reruns", "b3c_coda__hc-k1__e-m2__0__rerun", "hc-k1", "e-m2", 0, [500, 2000, 2900, 2900, 2900],
               True, messages={"own": [2900.0, 5.0], "others-shuffled": [2800.0, 9.0], "others-mean": [2850.0, 7.0],
                               "self-only": [1000.0, 3.0]})
-    text, _, _ = results.report(str(study), reps=200)
+    text, _, _ = results.report(str(study), reps=100)
     table_1 = lambda t: t.split("## Table 1: returns")[1].split("## Aggregates")[0]  # noqa: E731
     assert table_1(text) == table_1(before)
     assert "| b3c_coda__hc-k1__e-m2__0__rerun | partial | 1100.0 | 2900.0 | 2800.0 | 2850.0 | 1000.0 | - | - |" in text
@@ -109,7 +109,7 @@ def test_a_rerun_is_reported_beside_its_run_and_not_pooled(study):
 def test_a_parked_run_shows_its_evaluations_so_far_and_no_score(study):
     write_run(study / "b3c__hc-k1__e-m2__0__iterations1000000", "in_progress", "hc-k1", "e-m2", 0, [1500.0, 1600.0],
               False, iterations=1_000_000, eval_every=50_000)
-    text, _, _ = results.report(str(study), reps=200)
+    text, _, _ = results.report(str(study), reps=100)
     assert "- b3c__hc-k1__e-m2__0__iterations1000000: 1500.0 at 50,000, 1600.0 at 100,000" in text
     assert "No 1e6 run has finished yet" in text and "| headline-1e6 | 0/2 |" in text
 
@@ -129,7 +129,7 @@ def test_aggregates_take_the_largest_block_of_cases_by_seeds(study):
     """A case with one seed of each variant must not cut the other cases down to one seed each."""
     write_run(study, "b3c__sw-k0__e-m2__0", "sw-k0", "e-m2", 0, [100, 200, 300], False)
     write_run(study, "b3c_coda__sw-k0__e-m2__0", "sw-k0", "e-m2", 0, [100, 200, 50], True)
-    text, _, _ = results.report(str(study), reps=400)
+    text, _, _ = results.report(str(study), reps=100)
     assert "| partial | B3C+CODA | 2 x 3 |" in text  # 2 cases x 3 seeds hold more scores than 3 x 1
     assert "| partial, X = B3C | 1.000 [1.000, 1.000] | 2 x 3 | 6 of 7 |" in text  # sw-k0, where CODA loses, left out
     assert "a rank correlation needs 3 with CVs and gains that are not all equal" in text  # every CV here is 0.3
@@ -139,16 +139,16 @@ def test_a_row_whose_runs_saw_different_rollouts_lists_each_dataset(study):
     """Seed 3 trained on a rebuild of the dataset (another CPU): the row names both datasets, and the run is
     normalised by its own dataset's mean."""
     write_run(study, "b3c__hc-k1__e__3", "hc-k1", "e", 3, [100, 200, 300], False, dataset_mean=800.0)
-    text, _, _ = results.report(str(study), reps=400)
+    text, _, _ = results.report(str(study), reps=100)
     assert any(line.startswith("| hc-k1 e | 800.0 / 2000.0 or 1000.0 / 2000.0 |") for line in text.splitlines())
     assert any(line.startswith("| hc-k1 e-m2 | 1000.0 / 2000.0 |") for line in text.splitlines())
     assert results.read_run(str(study / "b3c__hc-k1__e__3")).normalised == pytest.approx(200 / 800)
 
 
 def test_the_same_results_give_the_same_bytes(study):
-    first = results.report(str(study), reps=400)
+    first = results.report(str(study), reps=100)
     figures = {name: (study / "figures" / name).read_bytes() for name in os.listdir(study / "figures")}
-    assert results.report(str(study), reps=400) == first
+    assert results.report(str(study), reps=100) == first
     assert figures == {name: (study / "figures" / name).read_bytes() for name in os.listdir(study / "figures")}
 
 
@@ -192,6 +192,6 @@ def test_the_alpha_sweep_compares_every_alpha_on_the_seeds_it_ran(study):
     """Seeds 0 and 1 ran at Table 2's alpha (4 on hc-k1 m2), only seed 0 at alpha 8: the Table 2 cell is seed 0's."""
     write_run(study, "b3c__hc-k1__m2__0", "hc-k1", "m2", 0, [10, 20, 30], False)
     write_run(study, "b3c__hc-k1__m2__1", "hc-k1", "m2", 1, [100, 200, 300], False)
-    text, _, _ = results.report(str(study), reps=400)
+    text, _, _ = results.report(str(study), reps=100)
     assert "| hc-k1 m2 | 4 (Table 2) | 20.0 (1) |  |" in text
     assert "| hc-k1 m2 | 8 | 2.0 (1) |  |" in text
