@@ -112,6 +112,9 @@ def test_a_parked_run_shows_its_evaluations_so_far_and_no_score(study):
     text, _, _ = results.report(str(study), reps=100)
     assert "- b3c__hc-k1__e-m2__0__iterations1000000: 1500.0 at 50,000, 1600.0 at 100,000" in text
     assert "No 1e6 run has finished yet" in text and "| headline-1e6 | 0/2 |" in text
+    # drawn beside the case's 1e5 runs as far as it went
+    assert "Dashed: a parked 1e6 run's evaluations so far; dotted: the same case at 1e5." in text
+    assert "(results/figures/long_runs.png)" in text and (study / "figures" / "long_runs.png").exists()
 
 
 def test_one_seed_per_case_gives_no_interval(tmp_path):
