@@ -600,6 +600,11 @@ def figure_5(points: list, correlation: dict | None, figures: str, plt) -> tuple
     return save(fig, "figure5_gain_against_cv.png", figures), text
 
 
+def colour(column: str) -> str:
+    """One colour per variant across the 1e6 figure's line styles: without communication blue, with it red."""
+    return "tab:red" if column.endswith("_coda") else "tab:blue"
+
+
 def long_runs_section(table: dict, parked: list[Run], figures: str, plt) -> str:
     """Runs of 1e6 iterations beside the same case's 1e5 runs (mean over seeds), and a parked 1e6 run (unfinished)
     with its evaluations so far."""
@@ -615,10 +620,12 @@ def long_runs_section(table: dict, parked: list[Run], figures: str, plt) -> str:
             for column, runs in sorted(table.get(case[:3] + (setting,), {}).items()):
                 x = np.array([e[0] for e in runs[0].evaluations])
                 y = np.array([[e[1] for e in r.evaluations] for r in runs if len(r.evaluations) == len(x)])
-                ax.plot(x, y.mean(0), style, label=f"{LABELS[column]}, {x[-1]:.0e} iterations ({len(y)})")
+                ax.plot(x, y.mean(0), style, color=colour(column),
+                        label=f"{LABELS[column]}, {x[-1]:.0e} iterations ({len(y)})")
         for run in (r for r in unfinished if r.case == case):
             x, y = zip(*((e[0], e[1]) for e in run.evaluations))
-            ax.plot(x, y, "--", label=f"{LABELS[run.column]}, seed {run.seed}, unfinished (at {x[-1]:,})")
+            ax.plot(x, y, "--", color=colour(run.column),
+                    label=f"{LABELS[run.column]}, seed {run.seed}, unfinished (at {x[-1]:,})")
         ax.set(title=" ".join((LABELS[case[0]], case[1], case[2])), xlabel="iteration", ylabel="evaluation return")
         ax.legend(fontsize=7)
     fig.tight_layout()
