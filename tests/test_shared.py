@@ -70,10 +70,11 @@ def test_divergence_stops_clearly_and_published_files_train(tiny_hck1, tmp_path,
 
     path = str(tmp_path / "HalfCheetah-v2-6x1-expert.hdf5")
     fields, _ = write_omiga(path, T=300)
-    vault = str(tmp_path / "hc_expert.vlt" / "20240101")
-    omiga_vault(vault, fields)
     jobs = [[diverging_run(tiny_hck1), None], [short_run(path, "--run-name", "p"), None]]
-    jobs += [[short_run(vault), None]] if script == "omiga_coda.py" else []
+    if script == "omiga_coda.py":
+        vault = str(tmp_path / "hc_expert.vlt" / "20240101")
+        omiga_vault(vault, fields)
+        jobs.append([short_run(vault), None])
     diverged, published, *from_vault = run_warm(script, jobs, tmp_path)
 
     code, _, err = diverged
