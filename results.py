@@ -789,8 +789,10 @@ episodes with what it hears replaced (`--eval-only ... --messages <ablation>`), 
 without communication. `others-shuffled`, `others-mean` and `self-only` keep every agent's own message c^i and
 replace only what the other agents send: their messages of another evaluation environment (a new
 derangement every step), their mean over the environments, or nothing (attention on the agent itself). A
-drop from `own` to `others-shuffled` is what the others' messages carry; it is a test of communication only
-beside the controls, the fully observable and expert cases, where the others can tell an agent nothing new.
+drop from `own` to `others-shuffled` measures how much the actor relies on what the others send, not what
+that carries: on the controls, the fully observable and expert cases, the others can tell an agent nothing
+new, yet an actor may still compute with their messages (OMIGA+CODA on hc `e` loses 371 there). Only a drop
+beyond the controls' says that the messages carry what an agent cannot observe.
 `output-shuffled` and `output-mean` replace the communication module's whole output, the agent's own message
 included, so a drop there does not say that the others' messages matter. Runs recorded before the fair
 ablation have only the output ablations (`-`: not measured); the reruns (`__rerun`) measure them on seed 0
