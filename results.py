@@ -791,7 +791,7 @@ replace only what the other agents send: their messages of another evaluation en
 derangement every step), their mean over the environments, or nothing (attention on the agent itself). A
 drop from `own` to `others-shuffled` measures how much the actor relies on what the others send, not what
 that carries: on the controls, the fully observable and expert cases, the others can tell an agent nothing
-new, yet an actor may still compute with their messages (OMIGA+CODA on hc `e` loses 371 there). Only a drop
+new, yet an actor may still compute with their messages (the fully observable rows below). Only a drop
 beyond the controls' says that the messages carry what an agent cannot observe.
 `output-shuffled` and `output-mean` replace the communication module's whole output, the agent's own message
 included, so a drop there does not say that the others' messages matter. Runs recorded before the fair
