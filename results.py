@@ -610,10 +610,10 @@ def long_runs_section(table: dict, parked: list[Run], figures: str, plt) -> str:
     with its evaluations so far."""
     unfinished = [r for r in parked if "iterations" in r.case[3] and r.evaluations]
     finished = {c for c in table if "iterations" in c[3]}
-    text = "" if finished else "No 1e6 run has finished yet (`python sweep.py --suite headline-1e6`).\n\n"
+    paragraphs = [] if finished else ["No 1e6 run has finished yet (`python sweep.py --suite headline-1e6`)."]
     long = sorted(finished | {r.case for r in unfinished})
     if not long:
-        return text
+        return paragraphs[0] + "\n"
     fig, axes = plt.subplots(1, len(long), figsize=(5 * len(long), 3.2), squeeze=False)
     for ax, case in zip(axes.flat, long):
         for setting, style in ((case[3], "-"), ("", ":")):
@@ -631,7 +631,8 @@ def long_runs_section(table: dict, parked: list[Run], figures: str, plt) -> str:
     fig.tight_layout()
     styles = ["solid: 1e6 iterations, evaluated every 5e4"] * bool(finished) + \
         ["dashed: a parked 1e6 run's evaluations so far"] * bool(unfinished) + ["dotted: the same case at 1e5"]
-    return text + f"{'; '.join(styles).capitalize()}.\n\n![1e6 runs]({save(fig, 'long_runs.png', figures)})\n"
+    paragraphs += [f"{'; '.join(styles).capitalize()}.", f"![1e6 runs]({save(fig, 'long_runs.png', figures)})"]
+    return "\n\n".join(paragraphs) + "\n"
 
 
 def parked_text(parked: list[Run]) -> str:
