@@ -483,8 +483,7 @@ def train(args: Args):
     dataset_card = data.card(dataset) | {"task": args.task, "dataset": args.dataset,
                                          "fingerprint": data.fingerprint(dataset)}
     if checkpoint is not None and checkpoint["dataset"] != dataset_card:
-        raise SystemExit(f"--resume {run_dir}: the dataset differs from the one the run trained on (a rebuild on "
-                         f"another CPU?): {checkpoint['dataset']} against {dataset_card}")
+        raise SystemExit(f"--resume {run_dir}: " + other_dataset(run_dir, checkpoint["dataset"], dataset_card))
     buffer = data.ReplayBuffer(dataset, device, seed=args.seed, time_limits_terminal=args.time_limits_terminal)
     del dataset
     print(f"dataset {args.task} {args.dataset}: {len(buffer.transitions):,} transitions, "
@@ -730,6 +729,21 @@ def machine_and_code() -> dict:
             "mujoco": mujoco.__version__, "gymnasium": gymnasium.__version__, "commit": commit,
             "uncommitted_changes": bool(changed), "cpu": cpu, "vector_extensions": vector,
             "threads": torch.get_num_threads()}
+
+
+def other_dataset(run_dir: str, trained_on: dict, here: dict) -> str:
+    """Why a run cannot resume on this machine's dataset: each statistic that differs, the CPU the run trained
+    on and this one, and the two ways on."""
+    differences = "; ".join(f"{key} {here.get(key)} (the run's {trained_on.get(key)})" for key in trained_on | here
+                            if trained_on.get(key) != here.get(key))
+    cpus = ""
+    if os.path.exists(os.path.join(run_dir, "run.json")):
+        with open(os.path.join(run_dir, "run.json")) as f:
+            cpus = f" It trained on {json.load(f)['starts'][-1]['cpu']}; this machine is {machine_and_code()['cpu']}."
+    return (f"this machine's rollout of {here['task']} {here['dataset']} differs from the one the run trained on: "
+            f"{differences}.{cpus} A CPU with other vector instructions rolls out other samples of the same "
+            f"policies: resume the run on a CPU like the one it started on, or delete {run_dir} (and a parked "
+            f"copy, results/<run>/in_progress/) to train it again on this dataset")
 
 
 def start_run_record(path: str, args, in_effect: dict, dataset_card: dict, start_iteration: int):

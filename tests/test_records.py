@@ -210,6 +210,26 @@ def test_a_changed_argument_on_resume_is_refused_and_iterations_may_grow(tiny_pp
         ["10", "20", "30", "40"]
 
 
+def test_a_resume_on_another_rollout_names_what_differs_the_cpus_and_the_way_on(tiny_pp, tmp_path):
+    """As if the run had started on another CPU, whose rollout of the dataset had another mean."""
+    short = tiny(tiny_pp, "--run-name", "r")
+    short[short.index("--iterations") + 1] = "20"
+    assert run_warm("b3c_coda.py", [[short, None]], tmp_path)[0][0] == 0
+    run_dir = tmp_path / "runs" / "r"
+    checkpoint = torch.load(run_dir / "checkpoint.pt", weights_only=True)
+    here_mean = checkpoint["dataset"]["return_mean"]
+    checkpoint["dataset"]["return_mean"] = here_mean + 1.0
+    torch.save(checkpoint, run_dir / "checkpoint.pt")
+    record = json.loads((run_dir / "run.json").read_text())
+    record["starts"][-1]["cpu"] = "Another CPU @ 1.00GHz"
+    (run_dir / "run.json").write_text(json.dumps(record))
+    code, _, err = run_warm("b3c_coda.py", [[tiny(tiny_pp, "--run-name", "r", "--resume"), None]], tmp_path)[0]
+    assert code != 0 and "Traceback" not in err
+    assert f"return_mean {here_mean} (the run's {here_mean + 1.0})" in err
+    assert "It trained on Another CPU @ 1.00GHz; this machine is " in err and "delete runs/r" in err
+    assert "fingerprint" not in err  # the fingerprint hashes the arrays, which are the same here
+
+
 def test_model_and_checkpoint_hold_only_plain_data(tiny_pp, tmp_path):
     """What weights_only=True loads: tensors, numbers, strings, lists and dicts; no class of ours."""
     assert run_warm("b3c_coda.py", [[tiny(tiny_pp, "--run-name", "p"), None]], tmp_path)[0][0] == 0
