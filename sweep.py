@@ -265,8 +265,15 @@ def status(spec: Spec, workdir: str, results_dir: str, iterations: int) -> str:
         return "trained"
     if done:
         return f"partial ({done[-1][0]:,})"
-    parked = evaluations(os.path.join(spec.record(results_dir), "in_progress"))
-    return f"parked ({parked[-1][0]:,})" if parked else "todo"
+    parked_dir = os.path.join(spec.record(results_dir), "in_progress")
+    parked = evaluations(parked_dir)
+    if not parked:
+        return "todo"
+    if not os.path.exists(os.path.join(parked_dir, "run.json")):
+        return f"parked ({parked[-1][0]:,})"
+    with open(os.path.join(parked_dir, "run.json")) as f:  # it resumes only where the same dataset rolls out
+        cpu = json.load(f)["starts"][-1]["cpu"]
+    return f"parked ({parked[-1][0]:,} on {cpu})"
 
 
 def run_one(spec: Spec, workdir: str, results_dir: str, iterations: int, eval_every: int, eval_episodes: int) -> dict:

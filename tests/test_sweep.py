@@ -133,7 +133,8 @@ def test_a_parked_run_resumes_on_a_fresh_workdir(tiny_pp, tmp_path, capsys):
                 iterations=40, eval_every=20, eval_episodes=2, results_dir=str(results_dir))
     assert sweep.main(sweep.Args(**grid, workdir=str(first), park=True)) == 0
     assert "parked 1 runs" in capsys.readouterr().out
-    assert sweep.status(spec, str(second), str(results_dir), 40) == "parked (20)"
+    cpu = json.loads((results_dir / spec.name / "in_progress" / "run.json").read_text())["starts"][-1]["cpu"]
+    assert sweep.status(spec, str(second), str(results_dir), 40) == f"parked (20 on {cpu})"
     assert sweep.main(sweep.Args(**grid, workdir=str(second))) == 0
     assert "resumed" in (second / "logs" / f"{spec.name}.log").read_text()
     assert not (results_dir / spec.name / "in_progress").exists()
