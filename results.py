@@ -417,15 +417,18 @@ def message_table(runs: list[Run], table: dict) -> str:
 def rerun_table(runs: list[Run], reruns: list[Run]) -> str:
     """Each finished rerun's score beside the committed run of the same setting and seed."""
     committed = {(r.column, r.case, r.seed): r for r in runs if r.complete}
-    lines = [f"| {r.name} | {committed[key].score:.1f} | {r.score:.1f} |" for r in reruns
+    lines = [f"| {r.name} | {committed[key].score:.1f} | {r.score:.1f} | {committed[key].dataset['return_mean']:.1f} / "
+             f"{r.dataset['return_mean']:.1f} |" for r in reruns
              if r.complete and (key := (r.column, r.case, r.seed)) in committed]
     if not lines:
         return ""
     return ("\nThe runs named `__rerun` (`python sweep.py --suite reruns`) train a committed +CODA run's setting and "
             "seed again, with the current code, to keep the final actor that runs recorded before the ablations did "
             "not keep; they are not pooled into Table 1. Their scores beside the committed runs' (each run.json names "
-            "the commit of the code it ran):\n\n"
-            "| rerun | committed score | rerun score |\n|---|---|---|\n" + "\n".join(lines) + "\n")
+            "the commit of the code it ran), and the mean return of the dataset each saw (another where a CPU with "
+            "other vector instructions rolled it out):\n\n"
+            "| rerun | committed score | rerun score | dataset mean, committed / rerun |\n|---|---|---|---|\n" +
+            "\n".join(lines) + "\n")
 
 
 def alpha_sweep(runs: list[Run]) -> tuple[dict, dict]:

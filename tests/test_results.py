@@ -148,6 +148,15 @@ def test_a_row_whose_runs_saw_different_rollouts_lists_each_dataset(study):
     assert results.read_run(str(study / "b3c__hc-k1__e__3")).normalised == pytest.approx(200 / 800)
 
 
+def test_a_rerun_stands_beside_its_committed_run_with_both_datasets(study):
+    """A rerun on another CPU's rollout: its row gives both scores and both datasets' means; it is not pooled."""
+    write_run(study / "reruns", "b3c_coda__hc-k1__e-m2__0__rerun", "hc-k1", "e-m2", 0, [3300, 3300, 3300], True,
+              dataset_mean=1012.5)
+    text, _, _ = results.report(str(study), reps=100)
+    assert "| b3c_coda__hc-k1__e-m2__0__rerun | 3000.0 | 3300.0 | 1000.0 / 1012.5 |" in text
+    assert "| hc-k1 e-m2 | 1000.0 / 2000.0 |" in text and "| 3010.0 +- 10.0 (3) |" in text  # Table 1 without it
+
+
 def test_the_same_results_give_the_same_bytes(study):
     first = results.report(str(study), reps=100)
     figures = {name: (study / "figures" / name).read_bytes() for name in os.listdir(study / "figures")}
