@@ -324,6 +324,8 @@ class Args:
     """with communication (+CODA), without, or both"""
     seeds: tuple[int, ...] = (0, 1, 2)
     """seeds of an ad-hoc grid"""
+    only: tuple[str, ...] = ()
+    """run names: of the suite or grid, only these (as --dry-run lists them), in this order"""
     alphas: tuple[float, ...] = ()
     """RL coefficients of an ad-hoc grid (default: Table 2's); Table 2's own value keeps the plain run name"""
     obs_convention: Literal["raw", "omiga"] = "raw"
@@ -361,15 +363,22 @@ class Args:
 
 def specs_of(args: Args) -> list[Spec]:
     if args.suite:
-        return suite(args.suite)
-    if not args.tasks or not args.datasets:
+        specs = suite(args.suite)
+    elif not args.tasks or not args.datasets:
         raise SystemExit("give --suite, or an ad-hoc grid with --tasks and --datasets (see --help)")
-    out = []
-    for task, dataset in product(args.tasks, args.datasets):
-        alphas = table_2_alphas(task, dataset, args.alphas) if args.alphas else [None]
-        out += grid(args.algorithms, [(task, dataset)], args.seeds, alphas,
-                    [v == "comm" for v in args.variants], args.obs_convention)
-    return out
+    else:
+        specs = []
+        for task, dataset in product(args.tasks, args.datasets):
+            alphas = table_2_alphas(task, dataset, args.alphas) if args.alphas else [None]
+            specs += grid(args.algorithms, [(task, dataset)], args.seeds, alphas,
+                          [v == "comm" for v in args.variants], args.obs_convention)
+    if not args.only:
+        return specs
+    by_name = {spec.name: spec for spec in specs}
+    unknown = [name for name in args.only if name not in by_name]
+    if unknown:
+        raise SystemExit(f"--only: {', '.join(unknown)} not in this grid; its runs: {', '.join(by_name)}")
+    return [by_name[name] for name in args.only]
 
 
 def report(result: dict, done: int, total: int, seconds: list[float], workers: int, start: float):

@@ -122,6 +122,15 @@ def test_dry_run_lists_states(tmp_path):
     assert result.returncode == 0 and "todo  omiga_coda__hop__mr__2" in result.stdout and "0/24 done" in result.stdout
 
 
+def test_only_picks_runs_of_the_grid_in_its_order_and_names_the_grid_on_a_wrong_name():
+    only = ("b3c_coda__hc__e__0__rerun", "b3c_coda__hc-k1__e__0__rerun")
+    picked = sweep.specs_of(sweep.Args(suite="reruns", only=only))
+    assert [spec.name for spec in picked] == ["b3c_coda__hc__e__0__rerun", "b3c_coda__hc-k1__e__0__rerun"]
+    assert all(spec.rerun for spec in picked)
+    with pytest.raises(SystemExit, match="--only: b3c__hc__e__0 not in this grid; its runs: b3c_coda__hc-k1__e-m1"):
+        sweep.specs_of(sweep.Args(suite="reruns", only=("b3c__hc__e__0",)))
+
+
 def test_a_parked_run_resumes_on_a_fresh_workdir(tiny_pp, tmp_path, capsys):
     """--park copies an unfinished run's checkpoint and record to results/<run>/in_progress/; a sweep whose runs/
     folder is gone (another machine) resumes from there and gives the record of a run never stopped."""
