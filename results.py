@@ -684,14 +684,22 @@ def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlati
     four = [(key, columns) for key, columns in rows.items() if all(columns.get(c) for c in COLUMNS)]
     best = sum(max(np.mean([r.score for r in columns[c]]) for c in ("omiga_coda", "b3c_coda")) >
                max(np.mean([r.score for r in columns[c]]) for c in ("omiga", "b3c")) for _, columns in four)
+    few_seeds_1 = sum(min(len(columns[c]) for c in COLUMNS) < 3 for _, columns in four)
     verdict_1 = (f"open: {len(four)} of 33 cases have all four variants" if len(four) < 33 else
+                 f"open: {few_seeds_1} of the 33 cases have fewer than the paper's three seeds" if few_seeds_1 else
                  "reproduced" if best >= 31 else f"not reproduced ({best} of 33)")
     full = [(key, columns) for key, columns in rows.items() if key[0] in FULLY_OBSERVABLE and
             columns.get("omiga") and columns.get("omiga_coda")]
     gains = [np.mean([r.score for r in c["omiga_coda"]]) - np.mean([r.score for r in c["omiga"]]) for _, c in full]
     ahead, behind = sum(g > 0 for g in gains), sum(g < 0 for g in gains)
+    # the paper's Table 1 read by the same rule (its text's 6 and 2 do not follow from its table's signs)
+    paper_gains = [PAPER_TABLE_1[key][2][0] - PAPER_TABLE_1[key][0][0] for key, _ in full]
+    paper_ahead, paper_behind = sum(g > 0 for g in paper_gains), sum(g < 0 for g in paper_gains)
+    same_sign = sum((g > 0) == (p > 0) for g, p in zip(gains, paper_gains))
     seeds_2 = sorted({min(len(c["omiga"]), len(c["omiga_coda"])) for _, c in full})
+    few_seeds_2 = sum(min(len(c["omiga"]), len(c["omiga_coda"])) < 3 for _, c in full)
     verdict_2 = (f"open: {len(full)} of 12 cases run" if len(full) < 12 else
+                 f"open: {few_seeds_2} of the 12 cases have fewer than the paper's three seeds" if few_seeds_2 else
                  "reproduced" if ahead >= 6 and behind <= 2 else "not reproduced")
 
     def improvement_row(claim, key, of, gain_expected):
@@ -717,7 +725,9 @@ def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlati
         f"beats the better baseline (mean over seeds) in {best} of the {len(four)} cases with all four | "
         f"{len(four)} of 33 | {verdict_1} |",
         f"| OMIGA+CODA improves on OMIGA in 6 of the 12 fully observable cases and falls behind in 2 (Sec. 4.2) | "
-        f"ahead in {ahead}, behind in {behind} of {len(full)} cases (mean over seeds) | {len(full)} x "
+        f"ahead in {ahead}, behind in {behind} of {len(full)} cases (mean over seeds); the paper's Table 1 read the same "
+        f"way: ahead in {paper_ahead}, behind in {paper_behind}; the sign of the gain agrees with the paper's in "
+        f"{same_sign} of the {len(full)} | {len(full)} x "
         f"{'/'.join(map(str, seeds_2)) or 0} | {verdict_2} |",
         improvement_row("Under partial observability communication improves B3C (Sec. 4.2, 4.3.1, Fig. 4)", ("partial", "b3c"), 21,
                         True),
@@ -734,8 +744,8 @@ def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlati
     ]
     rule = ("Verdicts: an interval claim is reproduced when the 95 % interval excludes the value of no effect (0.5 "
             "for a probability of improvement, 0 for a correlation) on the side the paper finds, or includes it "
-            "where the paper finds no gain; a count claim is judged once every case has run. Until every case of "
-            "a claim has run its verdict is open, with what the cases so far show.")
+            "where the paper finds no gain; a count claim is judged once every case has run with the paper's three "
+            "seeds. Until every case of a claim has run its verdict is open, with what the cases so far show.")
     return "\n".join(lines) + "\n\n" + rule + "\n"
 
 

@@ -157,6 +157,19 @@ def test_a_rerun_stands_beside_its_committed_run_with_both_datasets(study):
     assert "| hc-k1 e-m2 | 1000.0 / 2000.0 |" in text and "| 3010.0 +- 10.0 (3) |" in text  # Table 1 without it
 
 
+def test_the_omiga_count_claim_reads_the_papers_table_the_same_way_and_waits_for_three_seeds(tmp_path):
+    """OMIGA+CODA ahead on all 12 fully observable cases, one seed each: the paper's own Table 1, read by sign, is
+    ahead in 7 and behind in 5; the signs agree where the paper's gain is positive; one seed leaves it open."""
+    for task in ("hop", "ant", "hc"):
+        for dataset in ("e", "m", "mr", "me"):
+            write_run(tmp_path, f"omiga__{task}__{dataset}__0", task, dataset, 0, [100, 200, 300], False)
+            write_run(tmp_path, f"omiga_coda__{task}__{dataset}__0", task, dataset, 0, [100, 200, 400], True)
+    text, _, _ = results.report(str(tmp_path), reps=100)
+    assert "| ahead in 12, behind in 0 of 12 cases (mean over seeds); the paper's Table 1 read the same way: ahead in " \
+           "7, behind in 5; the sign of the gain agrees with the paper's in 7 of the 12 | 12 x 1 | open: 12 of the 12 " \
+           "cases have fewer than the paper's three seeds |" in text
+
+
 def test_the_same_results_give_the_same_bytes(study):
     first = results.report(str(study), reps=100)
     figures = {name: (study / "figures" / name).read_bytes() for name in os.listdir(study / "figures")}
