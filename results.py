@@ -696,8 +696,8 @@ def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlati
     paper_gains = [PAPER_TABLE_1[key][2][0] - PAPER_TABLE_1[key][0][0] for key, _ in full]
     paper_ahead, paper_behind = sum(g > 0 for g in paper_gains), sum(g < 0 for g in paper_gains)
     same_sign = sum((g > 0) == (p > 0) for g, p in zip(gains, paper_gains))
-    seeds_2 = sorted({min(len(c["omiga"]), len(c["omiga_coda"])) for _, c in full})
-    few_seeds_2 = sum(min(len(c["omiga"]), len(c["omiga_coda"])) < 3 for _, c in full)
+    case_seeds = [min(len(c["omiga"]), len(c["omiga_coda"])) for _, c in full]
+    seeds_2, few_seeds_2 = sorted(set(case_seeds)), sum(n < 3 for n in case_seeds)
     verdict_2 = (f"open: {len(full)} of 12 cases run" if len(full) < 12 else
                  f"open: {few_seeds_2} of the 12 cases have fewer than the paper's three seeds" if few_seeds_2 else
                  "reproduced" if ahead >= 6 and behind <= 2 else "not reproduced")

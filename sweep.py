@@ -269,8 +269,6 @@ def status(spec: Spec, workdir: str, results_dir: str, iterations: int) -> str:
     parked = evaluations(parked_dir)
     if not parked:
         return "todo"
-    if not os.path.exists(os.path.join(parked_dir, "run.json")):
-        return f"parked ({parked[-1][0]:,})"
     with open(os.path.join(parked_dir, "run.json")) as f:  # it resumes only where the same dataset rolls out
         cpu = json.load(f)["starts"][-1]["cpu"]
     return f"parked ({parked[-1][0]:,} on {cpu})"
