@@ -265,7 +265,10 @@ def protocol() -> str:
   2021): the interquartile mean (IQM) and mean of normalised scores and the probability of improvement
   P(X+CODA > X) (the chance that a run of X+CODA on a case, drawn at random, beats a run of X on the same
   case, averaged over cases), each with a 95 % stratified-bootstrap interval over the same number of
-  resamples. The count of same-seed pairs that X+CODA wins is a separate figure. A setting run on one
+  resamples. rliable needs as many seeds in every case, so an aggregate takes the cases with the seed
+  count that gives the most scores, two seeds or more where any case has them (the bootstrap resamples
+  seeds within a case, so one seed gives no interval); its cases x seeds column says how many cases that
+  leaves out. The count of same-seed pairs that X+CODA wins is a separate figure. A setting run on one
   seed (the alpha sweep) gives no seed-level claim: its gaps are compared with the seed-to-seed spread
   of the three-seed cases.
 - Mean and max: the dataset's episode returns.
@@ -310,7 +313,9 @@ def group_cases(table: dict, family: str, observability: str) -> list:
 def blocks(table: dict) -> dict:
     """(observability, family) -> (cases, {column: (seeds, cases) normalised scores}). rliable needs as many seeds
     in every case, so a group takes the largest block of cases x seeds: the seed count n, over the cases where
-    both variants have n complete seeds or more, that gives the most scores (the more seeds on a tie)."""
+    both variants have n complete seeds or more, that gives the most scores (the more seeds on a tie). One seed
+    per case gives no interval (the bootstrap resamples seeds within a case), so n = 1 only where no case has
+    two."""
     out = {}
     for observability in ("full", "partial"):
         for family in ("omiga", "b3c"):
@@ -318,12 +323,18 @@ def blocks(table: dict) -> dict:
             seeds = [min(len(table[c].get(family, [])), len(table[c].get(f"{family}_coda", []))) for c in cases]
             if not any(seeds):
                 continue
-            n = max(set(seeds) - {0}, key=lambda k: (k * sum(s >= k for s in seeds), k))
+            n = max(set(seeds) - {0}, key=lambda k: (k > 1, k * sum(s >= k for s in seeds), k))
             cases = [c for c, s in zip(cases, seeds) if s >= n]
             out[(observability, family)] = (cases, {column: np.array([[r.normalised for r in table[c][column][:n]]
                                                                       for c in cases]).T
                                                     for column in (family, f"{family}_coda")})
     return out
+
+
+def cases_run(table: dict, family: str, observability: str) -> list:
+    """The group's cases where both variants have a complete run."""
+    return [c for c in group_cases(table, family, observability) if table[c].get(family) and
+            table[c].get(f"{family}_coda")]
 
 
 def pairs_won(table: dict, family: str, observability: str) -> tuple[int, int]:
@@ -352,7 +363,8 @@ def rliable_estimates(scores, function, reps: int):
 
 
 def improvements(table: dict, reps: int) -> dict:
-    """(observability, family) -> P(X+CODA > X), its interval, the block's size, and the same-seed pairs won."""
+    """(observability, family) -> P(X+CODA > X), its interval, the block's size, the cases run (the block's and
+    those with fewer seeds), and the same-seed pairs won."""
     from rliable import metrics
 
     out = {}
@@ -361,8 +373,14 @@ def improvements(table: dict, reps: int) -> dict:
                                                  metrics.probability_of_improvement, reps)
         out[(observability, family)] = {"p": float(p), "lo": float(lo), "hi": float(hi), "cases": len(cases),
                                         "seeds": scores[family].shape[0],
+                                        "run": len(cases_run(table, family, observability)),
                                         "pairs": pairs_won(table, family, observability)}
     return out
+
+
+def block_size(e: dict) -> str:
+    """A block's cases x seeds, and how many cases were run where the block leaves some out."""
+    return f"{e['cases']} x {e['seeds']}" + (f" (of {e['run']} cases run)" if e["run"] > e["cases"] else "")
 
 
 def interval(lo: float, hi: float, seeds: int) -> str:
@@ -380,16 +398,18 @@ def aggregates(table: dict, reps: int, improvement: dict) -> str:
     aggregate = lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])  # noqa: E731
     lines = ["| observability | algorithm | cases x seeds | IQM [95 % CI] | mean [95 % CI] |", "|---|---|---|---|---|"]
     for (observability, family), (cases, scores) in groups.items():
+        run = len(cases_run(table, family, observability))
         for column, matrix in scores.items():
             (iqm, mean), ((iqm_lo, mean_lo), (iqm_hi, mean_hi)) = rliable_estimates(matrix, aggregate, reps)
             seeds = matrix.shape[0]
-            lines.append(f"| {observability} | {LABELS[column]} | {len(cases)} x {seeds} | "
+            size = block_size({"cases": len(cases), "seeds": seeds, "run": run})
+            lines.append(f"| {observability} | {LABELS[column]} | {size} | "
                          f"{iqm:.3f} {interval(iqm_lo, iqm_hi, seeds)} | {mean:.3f} {interval(mean_lo, mean_hi, seeds)} |")
     lines += ["", "| observability | probability of improvement P(X+CODA > X) [95 % CI] | cases x seeds | "
                   "same-seed pairs won by X+CODA |", "|---|---|---|---|"]
     for (observability, family), e in improvement.items():
         lines.append(f"| {observability}, X = {LABELS[family]} | {e['p']:.3f} {interval(e['lo'], e['hi'], e['seeds'])} | "
-                     f"{e['cases']} x {e['seeds']} | {e['pairs'][0]} of {e['pairs'][1]} |")
+                     f"{block_size(e)} | {e['pairs'][0]} of {e['pairs'][1]} |")
     return "\n".join(lines) + "\n"
 
 
@@ -660,8 +680,10 @@ def figure_3(sweep: dict, figures: str, plt) -> str:
     return save(fig, "figure3_alpha.png", figures)
 
 
-def interval_verdict(estimate: dict | None, null: float, cases: int, of: int, gain_expected: bool) -> str:
-    """The verdict on a claim that rests on an interval: whether it excludes the value of no effect."""
+def interval_verdict(estimate: dict | None, null: float, cases: int, of: int, gain_expected: bool,
+                     in_interval: int | None = None) -> str:
+    """The verdict on a claim that rests on an interval: whether it excludes the value of no effect. It stays open
+    until the interval covers all `of` cases (`in_interval` of the `cases` run, where that is fewer)."""
     if estimate is None:
         return "open: no case run yet"
     if estimate.get("seeds", 3) < 2:
@@ -674,7 +696,7 @@ def interval_verdict(estimate: dict | None, null: float, cases: int, of: int, ga
         found = "no clear effect"
     agrees = (found == "a clear gain") if gain_expected else (found == "no clear effect")
     verdict = ("reproduced" if agrees else "not reproduced") + f" ({found})"
-    return verdict if cases >= of else f"open: {cases} of {of} cases run; so far {verdict}"
+    return verdict if min(cases, in_interval or cases) >= of else f"open: {cases} of {of} cases run; so far {verdict}"
 
 
 def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlation: dict | None) -> str:
@@ -706,8 +728,9 @@ def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlati
         e = improvement.get(key)
         evidence = (f"P(X+CODA > X) = {e['p']:.3f} {interval(e['lo'], e['hi'], e['seeds'])}; X+CODA wins {e['pairs'][0]} of "
                     f"{e['pairs'][1]} same-seed pairs" if e else "-")
-        size = f"{e['cases']} x {e['seeds']}" if e else "0"
-        return f"| {claim} | {evidence} | {size} | {interval_verdict(e, 0.5, e['cases'] if e else 0, of, gain_expected)} |"
+        size = block_size(e) if e else "0"
+        verdict = interval_verdict(e, 0.5, e["run"] if e else 0, of, gain_expected, e["cases"] if e else None)
+        return f"| {claim} | {evidence} | {size} | {verdict} |"
 
     alpha_lines = []
     for (task, dataset), columns in sorted(sweep.items()):

@@ -133,8 +133,9 @@ def test_aggregates_take_the_largest_block_of_cases_by_seeds(study):
     write_run(study, "b3c__sw-k0__e-m2__0", "sw-k0", "e-m2", 0, [100, 200, 300], False)
     write_run(study, "b3c_coda__sw-k0__e-m2__0", "sw-k0", "e-m2", 0, [100, 200, 50], True)
     text, _, _ = results.report(str(study), reps=100)
-    assert "| partial | B3C+CODA | 2 x 3 |" in text  # 2 cases x 3 seeds hold more scores than 3 x 1
-    assert "| partial, X = B3C | 1.000 [1.000, 1.000] | 2 x 3 | 6 of 7 |" in text  # sw-k0, where CODA loses, left out
+    assert "| partial | B3C+CODA | 2 x 3 (of 3 cases run) |" in text  # 2 cases x 3 seeds hold more scores than 3 x 1
+    # sw-k0, where CODA loses, left out of the interval, not of the pairs
+    assert "| partial, X = B3C | 1.000 [1.000, 1.000] | 2 x 3 (of 3 cases run) | 6 of 7 |" in text
     assert "a rank correlation needs 3 with CVs and gains that are not all equal" in text  # every CV here is 0.3
 
 
@@ -220,3 +221,18 @@ def test_the_alpha_sweep_compares_every_alpha_on_the_seeds_it_ran(study):
     text, _, _ = results.report(str(study), reps=100)
     assert "| hc-k1 m2 | 4 (Table 2) | 20.0 (1) |  |" in text
     assert "| hc-k1 m2 | 8 | 2.0 (1) |  |" in text
+
+
+def test_cases_with_one_seed_do_not_take_the_interval_from_cases_with_three(study):
+    """Seven one-seed cases have more scores than two three-seed cases, but give no interval: the aggregate keeps
+    the three-seed block, says how many cases it leaves out, and the claim stays open on the cases run."""
+    for task, dataset in [("hc-k0", d) for d in ("e", "m1", "m2", "e-m1", "e-m2")] + [("sw-k0", "e"), ("sw-k0", "m1")]:
+        write_run(study, f"b3c__{task}__{dataset}__0", task, dataset, 0, [100, 200, 300], False)
+        write_run(study, f"b3c_coda__{task}__{dataset}__0", task, dataset, 0, [100, 200, 400], True)
+    table = results.by_case(results.read_runs(str(study)))
+    improvement = results.improvements(table, 100)
+    assert "| partial, X = B3C | 1.000 [1.000, 1.000] | 2 x 3 (of 9 cases run) | 13 of 13 |" in \
+        results.aggregates(table, 100, improvement)
+    text, _, _ = results.report(str(study), reps=100)
+    assert "same-seed pairs | 2 x 3 (of 9 cases run) | open: 9 of 21 cases run; so far reproduced (a clear gain) |" \
+        in text
