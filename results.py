@@ -310,6 +310,12 @@ def group_cases(table: dict, family: str, observability: str) -> list:
             ((c[1] in FULLY_OBSERVABLE) == (observability == "full"))]
 
 
+def cases_run(table: dict, family: str, observability: str) -> list:
+    """The group's cases where both variants have a complete run."""
+    return [c for c in group_cases(table, family, observability) if table[c].get(family) and
+            table[c].get(f"{family}_coda")]
+
+
 def blocks(table: dict) -> dict:
     """(observability, family) -> (cases, {column: (seeds, cases) normalised scores}). rliable needs as many seeds
     in every case, so a group takes the largest block of cases x seeds: the seed count n, over the cases where
@@ -319,22 +325,16 @@ def blocks(table: dict) -> dict:
     out = {}
     for observability in ("full", "partial"):
         for family in ("omiga", "b3c"):
-            cases = group_cases(table, family, observability)
-            seeds = [min(len(table[c].get(family, [])), len(table[c].get(f"{family}_coda", []))) for c in cases]
-            if not any(seeds):
+            cases = cases_run(table, family, observability)
+            if not cases:
                 continue
-            n = max(set(seeds) - {0}, key=lambda k: (k > 1, k * sum(s >= k for s in seeds), k))
+            seeds = [min(len(table[c][family]), len(table[c][f"{family}_coda"])) for c in cases]
+            n = max(set(seeds), key=lambda k: (k > 1, k * sum(s >= k for s in seeds), k))
             cases = [c for c, s in zip(cases, seeds) if s >= n]
             out[(observability, family)] = (cases, {column: np.array([[r.normalised for r in table[c][column][:n]]
                                                                       for c in cases]).T
                                                     for column in (family, f"{family}_coda")})
     return out
-
-
-def cases_run(table: dict, family: str, observability: str) -> list:
-    """The group's cases where both variants have a complete run."""
-    return [c for c in group_cases(table, family, observability) if table[c].get(family) and
-            table[c].get(f"{family}_coda")]
 
 
 def pairs_won(table: dict, family: str, observability: str) -> tuple[int, int]:
@@ -398,12 +398,10 @@ def aggregates(table: dict, reps: int, improvement: dict) -> str:
     aggregate = lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])  # noqa: E731
     lines = ["| observability | algorithm | cases x seeds | IQM [95 % CI] | mean [95 % CI] |", "|---|---|---|---|---|"]
     for (observability, family), (cases, scores) in groups.items():
-        run = len(cases_run(table, family, observability))
         for column, matrix in scores.items():
             (iqm, mean), ((iqm_lo, mean_lo), (iqm_hi, mean_hi)) = rliable_estimates(matrix, aggregate, reps)
             seeds = matrix.shape[0]
-            size = block_size({"cases": len(cases), "seeds": seeds, "run": run})
-            lines.append(f"| {observability} | {LABELS[column]} | {size} | "
+            lines.append(f"| {observability} | {LABELS[column]} | {block_size(improvement[(observability, family)])} | "
                          f"{iqm:.3f} {interval(iqm_lo, iqm_hi, seeds)} | {mean:.3f} {interval(mean_lo, mean_hi, seeds)} |")
     lines += ["", "| observability | probability of improvement P(X+CODA > X) [95 % CI] | cases x seeds | "
                   "same-seed pairs won by X+CODA |", "|---|---|---|---|"]
@@ -696,7 +694,8 @@ def interval_verdict(estimate: dict | None, null: float, cases: int, of: int, ga
         found = "no clear effect"
     agrees = (found == "a clear gain") if gain_expected else (found == "no clear effect")
     verdict = ("reproduced" if agrees else "not reproduced") + f" ({found})"
-    return verdict if min(cases, in_interval or cases) >= of else f"open: {cases} of {of} cases run; so far {verdict}"
+    covered = cases if in_interval is None else in_interval
+    return verdict if covered >= of else f"open: {cases} of {of} cases run; so far {verdict}"
 
 
 def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlation: dict | None) -> str:
