@@ -707,7 +707,7 @@ def open_checkpoint(path: str, args) -> dict | None:
 
 def machine_and_code() -> dict:
     """What produced a run's numbers: package versions, the code's commit, the CPU and its vector extensions
-    (a dataset rolled out on a CPU with other vector instructions differs)."""
+    (a dataset rolled out on another CPU's kernels can differ)."""
     import gymnasium
     import mujoco
 
@@ -741,9 +741,9 @@ def other_dataset(run_dir: str, trained_on: dict, here: dict) -> str:
         with open(os.path.join(run_dir, "run.json")) as f:
             cpus = f" It trained on {json.load(f)['starts'][-1]['cpu']}; this machine is {machine_and_code()['cpu']}."
     return (f"this machine's rollout of {here['task']} {here['dataset']} differs from the one the run trained on: "
-            f"{differences}.{cpus} A CPU with other vector instructions rolls out other samples of the same "
-            f"policies: resume the run on a CPU like the one it started on, or delete {run_dir} (and a parked "
-            f"copy, results/<run>/in_progress/) to train it again on this dataset")
+            f"{differences}.{cpus} Another CPU's kernels (an Intel Xeon's against an AMD EPYC's) roll out other "
+            f"samples of the same policies: resume the run on a CPU like the one it started on, or delete "
+            f"{run_dir} (and a parked copy, results/<run>/in_progress/) to train it again on this dataset")
 
 
 def start_run_record(path: str, args, in_effect: dict, dataset_card: dict, start_iteration: int):

@@ -254,12 +254,12 @@ def protocol() -> str:
 - **Datasets:** our own, rolled out of behaviour policies trained here (docs/datasets.md); the paper's
   values come from its own datasets, so compare normalised scores and the direction of each gain.
 - **Dataset rebuilds:** a dataset is rolled out on the machine that trains on it. The rollout is
-  bit-identical on one machine, not across CPUs with other vector instructions (a rounding difference
-  in the policy's forward pass grows through the dynamics), so runs made on two machines can see two
-  samples of the same behaviour policies. Each run's `run.json` records its dataset's statistics, a hash
-  of its rows and the CPU where they were recorded (runs whose `run.json` was rebuilt from `args.md`
-  and `dataset.json` have neither), and every run is normalised by its own dataset's mean; a row whose
-  runs saw different rollouts lists each one.
+  bit-identical on one machine, not across CPUs with other kernels (an Intel Xeon's against an AMD
+  EPYC's: a rounding difference in the policy's forward pass grows through the dynamics), so runs made
+  on two machines can see two samples of the same behaviour policies. Each run's `run.json` records its
+  dataset's statistics, a hash of its rows and the CPU where they were recorded (runs whose `run.json`
+  was rebuilt from `args.md` and `dataset.json` have neither), and every run is normalised by its own
+  dataset's mean; a row whose runs saw different rollouts lists each one.
 - **Statistics:** each cell is the mean +- the sample standard deviation (ddof 1) over seeds, with the
   number of seeds in brackets; one seed has no std. Aggregates over cases are rliable's (Agarwal et al.
   2021): the interquartile mean (IQM) and mean of normalised scores and the probability of improvement
@@ -444,7 +444,7 @@ def rerun_table(runs: list[Run], reruns: list[Run]) -> str:
             "seed again, with the current code, to keep the final actor that runs recorded before the ablations did "
             "not keep; they are not pooled into Table 1. Their scores beside the committed runs' (each run.json names "
             "the commit of the code it ran), and the mean return of the dataset each saw (another where a CPU with "
-            "other vector instructions rolled it out):\n\n"
+            "other kernels rolled it out):\n\n"
             "| rerun | committed score | rerun score | dataset mean, committed / rerun |\n|---|---|---|---|\n" +
             "\n".join(lines) + "\n")
 
