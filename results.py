@@ -679,20 +679,23 @@ def figure_3(sweep: dict, figures: str, plt) -> str:
 
 
 def interval_verdict(estimate: dict | None, null: float, cases: int, of: int, gain_expected: bool,
-                     in_interval: int | None = None) -> str:
+                     in_interval: int | None = None, effect: str = "gain") -> str:
     """The verdict on a claim that rests on an interval: whether it excludes the value of no effect. It stays open
-    until the interval covers all `of` cases (`in_interval` of the `cases` run, where that is fewer)."""
+    until the interval covers all `of` cases (`in_interval` of the `cases` run, where that is fewer). `effect`
+    names what the interval measures: a gain (a probability of improvement) or a correlation."""
     if estimate is None:
         return "open: no case run yet"
     if estimate.get("seeds", 3) < 2:
         return f"open: {cases} of {of} cases run, on one seed: no interval"
+    positive, negative = ("a clear gain", "a clear loss") if effect == "gain" else (
+        f"a clear positive {effect}", f"a clear negative {effect}")
     if estimate["lo"] > null:
-        found = "a clear gain"
+        found = positive
     elif estimate["hi"] < null:
-        found = "a clear loss"
+        found = negative
     else:
-        found = "no clear effect"
-    agrees = (found == "a clear gain") if gain_expected else (found == "no clear effect")
+        found = f"no clear {'effect' if effect == 'gain' else effect}"
+    agrees = (found == positive) if gain_expected else found.startswith("no clear")
     verdict = ("reproduced" if agrees else "not reproduced") + f" ({found})"
     covered = cases if in_interval is None else in_interval
     return verdict if covered >= of else f"open: {cases} of {of} cases run; so far {verdict}"
@@ -741,6 +744,8 @@ def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlati
     seeds_alpha = sorted({len(v) for columns in sweep.values() for alphas in columns.values() for v in alphas.values()})
     correlation_evidence = (f"Spearman rho = {correlation['rho']:.2f} [{correlation['lo']:.2f}, {correlation['hi']:.2f}]"
                             if correlation else "-")
+    correlation_verdict = interval_verdict(correlation, 0.0, correlation["cases"] if correlation else 0, 18, True,
+                                           effect="correlation")
     lines = [
         "| the paper's claim | our evidence | cases x seeds | verdict |", "|---|---|---|---|",
         f"| B3C+CODA or OMIGA+CODA beats both baselines in 31 of the 33 cases (Sec. 4.2, Table 1) | the better CODA variant "
@@ -762,7 +767,7 @@ def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlati
         f"open: one seed per alpha, no seed-level claim (compare the gaps with the three-seed cases' spread) |",
         f"| The communication gain grows with the CV of the dataset's returns (Sec. 4.3.3, Fig. 5) | {correlation_evidence} | "
         f"{correlation['cases'] if correlation else 0} of 18 datasets | "
-        f"{interval_verdict(correlation, 0.0, correlation['cases'] if correlation else 0, 18, True)} |",
+        f"{correlation_verdict} |",
     ]
     rule = ("Verdicts: an interval claim is reproduced when the 95 % interval excludes the value of no effect (0.5 "
             "for a probability of improvement, 0 for a correlation) on the side the paper finds, or includes it "

@@ -236,3 +236,15 @@ def test_cases_with_one_seed_do_not_take_the_interval_from_cases_with_three(stud
     text, _, _ = results.report(str(study), reps=100)
     assert "same-seed pairs | 2 x 3 (of 9 cases run) | open: 9 of 21 cases run; so far reproduced (a clear gain) |" \
         in text
+
+
+def test_interval_verdict_names_what_the_interval_measures():
+    # a probability of improvement against 0.5, a rank correlation against 0
+    assert results.interval_verdict({"lo": 0.6, "hi": 0.9}, 0.5, 3, 3, True) == "reproduced (a clear gain)"
+    assert results.interval_verdict({"lo": 0.1, "hi": 0.4}, 0.5, 3, 3, False) == "not reproduced (a clear loss)"
+    assert results.interval_verdict({"lo": 0.3, "hi": 0.7}, 0.5, 3, 3, False) == "reproduced (no clear effect)"
+    correlation = {"lo": 0.02, "hi": 0.96}
+    assert results.interval_verdict(correlation, 0.0, 12, 18, True, effect="correlation") == \
+        "open: 12 of 18 cases run; so far reproduced (a clear positive correlation)"
+    assert results.interval_verdict({"lo": -0.3, "hi": 0.8}, 0.0, 18, 18, True, effect="correlation") == \
+        "not reproduced (no clear correlation)"
