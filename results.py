@@ -678,24 +678,23 @@ def figure_3(sweep: dict, figures: str, plt) -> str:
     return save(fig, "figure3_alpha.png", figures)
 
 
+# what a verdict calls an interval above, below and around the value of no effect, by what the interval measures
+VERDICT_WORDS = {"gain": ("a clear gain", "a clear loss", "no clear effect"),
+                 "correlation": ("a clear positive correlation", "a clear negative correlation", "no clear correlation")}
+
+
 def interval_verdict(estimate: dict | None, null: float, cases: int, of: int, gain_expected: bool,
                      in_interval: int | None = None, effect: str = "gain") -> str:
     """The verdict on a claim that rests on an interval: whether it excludes the value of no effect. It stays open
     until the interval covers all `of` cases (`in_interval` of the `cases` run, where that is fewer). `effect`
-    names what the interval measures: a gain (a probability of improvement) or a correlation."""
+    (a key of VERDICT_WORDS) names what the interval measures: a probability of improvement or a correlation."""
     if estimate is None:
         return "open: no case run yet"
     if estimate.get("seeds", 3) < 2:
         return f"open: {cases} of {of} cases run, on one seed: no interval"
-    positive, negative = ("a clear gain", "a clear loss") if effect == "gain" else (
-        f"a clear positive {effect}", f"a clear negative {effect}")
-    if estimate["lo"] > null:
-        found = positive
-    elif estimate["hi"] < null:
-        found = negative
-    else:
-        found = f"no clear {'effect' if effect == 'gain' else effect}"
-    agrees = (found == positive) if gain_expected else found.startswith("no clear")
+    above, below, around = VERDICT_WORDS[effect]
+    found = above if estimate["lo"] > null else below if estimate["hi"] < null else around
+    agrees = found == (above if gain_expected else around)
     verdict = ("reproduced" if agrees else "not reproduced") + f" ({found})"
     covered = cases if in_interval is None else in_interval
     return verdict if covered >= of else f"open: {cases} of {of} cases run; so far {verdict}"
