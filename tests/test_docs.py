@@ -1,5 +1,5 @@
 """The Markdown files: every relative link resolves (the file exists, and so does the heading an anchor names),
-and the hyperparameter page says what the code applies."""
+the hyperparameter page says what the code applies, and the analysis cites the paper's values."""
 
 import glob
 import os
@@ -59,3 +59,21 @@ def test_the_hyperparameter_page_is_table_2_as_the_code_applies_it():
     for module, names in ((b3c_coda, ("beta", "mixer-embed")), (omiga_coda, ("alpha", "action-eps", "mixer-hidden"))):
         for name in names:
             assert float(defaults[name]) == float(getattr(module.Args(), name.replace("-", "_"))), name
+
+
+def test_the_analysis_cites_the_papers_table_1_in_its_column_order():
+    """Each entry's "the paper: B3C x +- s, B3C+CODA y +- t" is the paper's value for that algorithm: its Table 1
+    lists OMIGA, B3C, OMIGA+CODA, B3C+CODA, so reading the columns in another order swaps a baseline's value."""
+    import results
+    entry = re.compile(r"^- \*\*([\w.-]+) ([\w-]+), (B3C|OMIGA)\*\* \([^;]*; the paper: (?:B3C|OMIGA) ([\d.]+) \+- "
+                       r"([\d.]+),\s+(?:B3C|OMIGA)\+CODA ([\d.]+) \+- ([\d.]+)", re.M)
+    with open(os.path.join(ROOT, "results", "analysis.md")) as f:
+        cited = entry.findall(f.read())
+    wrong = []
+    for task, dataset, family, *values in cited:
+        family = family.lower()
+        paper = results.PAPER_TABLE_1[(task, dataset)]
+        expected = [*paper[results.COLUMNS.index(family)], *paper[results.COLUMNS.index(family + "_coda")]]
+        if [float(v) for v in values] != expected:
+            wrong.append(f"{task} {dataset}, {family}: cites {values}, the paper's table has {expected}")
+    assert len(cited) >= 25 and not wrong, "\n".join(wrong)
