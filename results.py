@@ -574,14 +574,17 @@ def figure_4(table: dict, figures: str, plt) -> str:
     return save(fig, "figure4_normalised_scores.png", figures)
 
 
-def cv_and_gain(table: dict) -> list[tuple[float, float, str]]:
-    """(dataset CV, normalised gain of B3C+CODA over B3C, label) per partially observable MuJoCo case (Fig. 5)."""
+def cv_and_gain(table: dict) -> list[tuple[float, float, str, int]]:
+    """(dataset CV, normalised gain of B3C+CODA over B3C, label, seeds of the variant with fewer) per partially
+    observable MuJoCo case (Fig. 5)."""
     points = []
     for (family, task, dataset, setting), columns in sorted(table.items()):
         if family == "b3c" and setting == "" and task not in FULLY_OBSERVABLE and task.startswith(("hc", "sw")) \
                 and columns.get("b3c") and columns.get("b3c_coda"):
             gain = np.mean([r.normalised for r in columns["b3c_coda"]]) - np.mean([r.normalised for r in columns["b3c"]])
-            points.append((dataset_mean_of(columns["b3c"] + columns["b3c_coda"], "cv"), float(gain), f"{task} {dataset}"))
+            seeds = min(len(columns["b3c"]), len(columns["b3c_coda"]))
+            points.append((dataset_mean_of(columns["b3c"] + columns["b3c_coda"], "cv"), float(gain), f"{task} {dataset}",
+                           seeds))
     return points
 
 
@@ -600,12 +603,14 @@ def rank_correlation(points: list, reps: int) -> dict | None:
         if len(set(cvs[pick])) > 1 and len(set(gains[pick])) > 1:
             resampled.append(spearmanr(cvs[pick], gains[pick])[0])
     lo, hi = np.percentile(resampled, [2.5, 97.5])
-    return {"rho": float(spearmanr(cvs, gains)[0]), "lo": float(lo), "hi": float(hi), "cases": len(points)}
+    seeds = [p[3] for p in points]
+    return {"rho": float(spearmanr(cvs, gains)[0]), "lo": float(lo), "hi": float(hi), "cases": len(points),
+            "seed_counts": sorted(set(seeds)), "few_seeds": sum(n < 3 for n in seeds)}
 
 
 def figure_5(points: list, correlation: dict | None, figures: str, plt) -> tuple[str, str]:
     fig, ax = plt.subplots(figsize=(5, 3.5))
-    for cv, gain, label in points:
+    for cv, gain, label, _ in points:
         ax.scatter(cv, gain, color="tab:red")
         ax.annotate(label, (cv, gain), fontsize=7)
     ax.axhline(0, color="k", lw=0.5)
@@ -684,10 +689,11 @@ VERDICT_WORDS = {"gain": ("a clear gain", "a clear loss", "no clear effect"),
 
 
 def interval_verdict(estimate: dict | None, null: float, cases: int, of: int, gain_expected: bool,
-                     in_interval: int | None = None, effect: str = "gain") -> str:
+                     in_interval: int | None = None, effect: str = "gain", few_seeds: int = 0) -> str:
     """The verdict on a claim that rests on an interval: whether it excludes the value of no effect. It stays open
-    until the interval covers all `of` cases (`in_interval` of the `cases` run, where that is fewer). `effect`
-    (a key of VERDICT_WORDS) names what the interval measures: a probability of improvement or a correlation."""
+    until the interval covers all `of` cases (`in_interval` of the `cases` run, where that is fewer) and none of
+    them has fewer than the paper's three seeds (`few_seeds` do). `effect` (a key of VERDICT_WORDS) names what
+    the interval measures: a probability of improvement or a correlation."""
     if estimate is None:
         return "open: no case run yet"
     if estimate.get("seeds", 3) < 2:
@@ -697,7 +703,10 @@ def interval_verdict(estimate: dict | None, null: float, cases: int, of: int, ga
     agrees = found == (above if gain_expected else around)
     verdict = ("reproduced" if agrees else "not reproduced") + f" ({found})"
     covered = cases if in_interval is None else in_interval
-    return verdict if covered >= of else f"open: {cases} of {of} cases run; so far {verdict}"
+    if covered < of:
+        return f"open: {cases} of {of} cases run; so far {verdict}"
+    return f"open: {few_seeds} of the {of} cases have fewer than the paper's three seeds; so far {verdict}" \
+        if few_seeds else verdict
 
 
 def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlation: dict | None) -> str:
@@ -743,8 +752,9 @@ def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlati
     seeds_alpha = sorted({len(v) for columns in sweep.values() for alphas in columns.values() for v in alphas.values()})
     correlation_evidence = (f"Spearman rho = {correlation['rho']:.2f} [{correlation['lo']:.2f}, {correlation['hi']:.2f}]"
                             if correlation else "-")
+    correlation_size = f"{correlation['cases']} x {'/'.join(map(str, correlation['seed_counts']))}" if correlation else "0"
     correlation_verdict = interval_verdict(correlation, 0.0, correlation["cases"] if correlation else 0, 18, True,
-                                           effect="correlation")
+                                           effect="correlation", few_seeds=correlation["few_seeds"] if correlation else 0)
     lines = [
         "| the paper's claim | our evidence | cases x seeds | verdict |", "|---|---|---|---|",
         f"| B3C+CODA or OMIGA+CODA beats both baselines in 31 of the 33 cases (Sec. 4.2, Table 1) | the better CODA variant "
@@ -765,13 +775,13 @@ def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlati
         f"{'; '.join(alpha_lines) or '-'} | {len(sweep)} x {'/'.join(map(str, seeds_alpha)) or 0} | "
         f"open: one seed per alpha, no seed-level claim (compare the gaps with the three-seed cases' spread) |",
         f"| The communication gain grows with the CV of the dataset's returns (Sec. 4.3.3, Fig. 5) | {correlation_evidence} | "
-        f"{correlation['cases'] if correlation else 0} of 18 datasets | "
+        f"{correlation_size} (of the paper's 18 datasets) | "
         f"{correlation_verdict} |",
     ]
     rule = ("Verdicts: an interval claim is reproduced when the 95 % interval excludes the value of no effect (0.5 "
             "for a probability of improvement, 0 for a correlation) on the side the paper finds, or includes it "
-            "where the paper finds no gain; a count claim is judged once every case has run with the paper's three "
-            "seeds. Until every case of a claim has run its verdict is open, with what the cases so far show.")
+            "where the paper finds no gain; a count claim is judged by its count. Until every case of a claim has run "
+            "with the paper's three seeds its verdict is open, with what the cases so far show.")
     return "\n".join(lines) + "\n\n" + rule + "\n"
 
 

@@ -248,3 +248,6 @@ def test_interval_verdict_names_what_the_interval_measures():
         "open: 12 of 18 cases run; so far reproduced (a clear positive correlation)"
     assert results.interval_verdict({"lo": -0.3, "hi": 0.8}, 0.0, 18, 18, True, effect="correlation") == \
         "not reproduced (no clear correlation)"
+    # every case run, but not every case on the paper's three seeds: still open
+    assert results.interval_verdict({"lo": -0.3, "hi": 0.8}, 0.0, 18, 18, True, effect="correlation", few_seeds=12) == \
+        "open: 12 of the 18 cases have fewer than the paper's three seeds; so far not reproduced (no clear correlation)"
