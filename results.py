@@ -688,6 +688,11 @@ VERDICT_WORDS = {"gain": ("a clear gain", "a clear loss", "no clear effect"),
                  "correlation": ("a clear positive correlation", "a clear negative correlation", "no clear correlation")}
 
 
+def fewer_seeds(few: int, of: int) -> str:
+    """The open verdict of a claim whose every case has run, `few` of them on fewer than the paper's three seeds."""
+    return f"open: {few} of the {of} cases have fewer than the paper's three seeds"
+
+
 def interval_verdict(estimate: dict | None, null: float, cases: int, of: int, gain_expected: bool,
                      in_interval: int | None = None, effect: str = "gain", few_seeds: int = 0) -> str:
     """The verdict on a claim that rests on an interval: whether it excludes the value of no effect. It stays open
@@ -705,8 +710,7 @@ def interval_verdict(estimate: dict | None, null: float, cases: int, of: int, ga
     covered = cases if in_interval is None else in_interval
     if covered < of:
         return f"open: {cases} of {of} cases run; so far {verdict}"
-    return f"open: {few_seeds} of the {of} cases have fewer than the paper's three seeds; so far {verdict}" \
-        if few_seeds else verdict
+    return f"{fewer_seeds(few_seeds, of)}; so far {verdict}" if few_seeds else verdict
 
 
 def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlation: dict | None) -> str:
@@ -718,7 +722,7 @@ def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlati
                max(np.mean([r.score for r in columns[c]]) for c in ("omiga", "b3c")) for _, columns in four)
     few_seeds_1 = sum(min(len(columns[c]) for c in COLUMNS) < 3 for _, columns in four)
     verdict_1 = (f"open: {len(four)} of 33 cases have all four variants" if len(four) < 33 else
-                 f"open: {few_seeds_1} of the 33 cases have fewer than the paper's three seeds" if few_seeds_1 else
+                 fewer_seeds(few_seeds_1, 33) if few_seeds_1 else
                  "reproduced" if best >= 31 else f"not reproduced ({best} of 33)")
     full = [(key, columns) for key, columns in rows.items() if key[0] in FULLY_OBSERVABLE and
             columns.get("omiga") and columns.get("omiga_coda")]
@@ -731,7 +735,7 @@ def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlati
     case_seeds = [min(len(c["omiga"]), len(c["omiga_coda"])) for _, c in full]
     seeds_2, few_seeds_2 = sorted(set(case_seeds)), sum(n < 3 for n in case_seeds)
     verdict_2 = (f"open: {len(full)} of 12 cases run" if len(full) < 12 else
-                 f"open: {few_seeds_2} of the 12 cases have fewer than the paper's three seeds" if few_seeds_2 else
+                 fewer_seeds(few_seeds_2, 12) if few_seeds_2 else
                  "reproduced" if ahead >= 6 and behind <= 2 else "not reproduced")
 
     def improvement_row(claim, key, of, gain_expected):
