@@ -109,7 +109,9 @@ TIER_3_TABLE_2_ALPHA = {("hc-k1", "m2"): 4, ("hc-k0", "m1-m2"): 1}
 # partially observable MuJoCo cases run by tier1 and tier2 (and hc-k1 m2 at Table 2's alpha by tier3)
 PARTIAL_CASES_RUN = {("hc-k1", "e-m1"), ("hc-k1", "e-m2"), ("sw-k0", "e-m2"), ("hc-k0", "m1-m2"), ("hc-k1", "e"),
                      ("hc-k1", "m2")}
-SUITES = ("tier1", "tier2", "tier3", "obs", "headline-1e6", "omiga-full", "b3c-partial", "reruns")
+# the fully observable MuJoCo cases of Table 1 but tier 2's hop mr, which has its three seeds
+OMIGA_FULL_CASES = [(t, d) for t in ("hop", "ant", "hc") for d in ("e", "m", "mr", "me") if (t, d) != ("hop", "mr")]
+SUITES = ("tier1", "tier2", "tier3", "obs", "headline-1e6", "omiga-full", "b3c-partial", "reruns", "omiga-full-seeds")
 
 
 def suite(name: str) -> list[Spec]:
@@ -128,8 +130,9 @@ def suite(name: str) -> list[Spec]:
         return [Spec("b3c", comm, "hc-k1", "e-m2", 0, iterations=1_000_000, eval_every=50_000)
                 for comm in (True, False)]
     if name == "omiga-full":  # OMIGA on the fully observable cases, where the paper's OMIGA claims live
-        return grid(["omiga"], [(t, d) for t in ("hop", "ant", "hc") for d in ("e", "m", "mr", "me")
-                                if (t, d) != ("hop", "mr")], (0,))
+        return grid(["omiga"], OMIGA_FULL_CASES, (0,))
+    if name == "omiga-full-seeds":  # seeds 1 and 2 of omiga-full, so that the OMIGA claims rest on three seeds
+        return grid(["omiga"], OMIGA_FULL_CASES, (1, 2))
     if name == "b3c-partial":  # B3C on the partially observable MuJoCo cases that tier 1 and 2 do not hold
         partial = [(t, d) for t in ("hc-k0", "hc-k1", "sw-k0") for d in ("e", "m1", "m2", "e-m1", "e-m2", "m1-m2")]
         return grid(["b3c"], [case for case in partial if case not in PARTIAL_CASES_RUN], (0,))
@@ -310,8 +313,8 @@ def run_one(spec: Spec, workdir: str, results_dir: str, iterations: int, eval_ev
 @dataclass
 class Args:
     suite: str | None = None
-    """a named grid (tier1, tier2, tier3, obs, headline-1e6, omiga-full, b3c-partial, reruns; RESULTS.md); or give
-    the grid with the options below"""
+    """a named grid (tier1, tier2, tier3, obs, headline-1e6, omiga-full, b3c-partial, reruns, omiga-full-seeds;
+    RESULTS.md); or give the grid with the options below"""
     algorithms: tuple[Literal["b3c", "omiga"], ...] = ("b3c",)
     """algorithms of an ad-hoc grid"""
     tasks: tuple[str, ...] = ()

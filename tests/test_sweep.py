@@ -58,6 +58,11 @@ def test_the_study_suites_cover_the_cases_the_paper_claims_about():
     partial = {case for case in results.PAPER_TABLE_1 if case[0] not in results.FULLY_OBSERVABLE + ("pp-0.5",)}
     omiga = {(s.task, s.dataset) for s in sweep.suite("omiga-full") + sweep.suite("tier2") if s.algorithm == "omiga"}
     assert omiga == full  # with tier 2's hop mr, every fully observable case of Table 1
+    seeds = {}
+    for s in sweep.suite("omiga-full") + sweep.suite("omiga-full-seeds") + sweep.suite("tier2"):
+        if s.algorithm == "omiga":
+            seeds.setdefault((s.task, s.dataset), set()).add(s.seed)
+    assert seeds == {case: {0, 1, 2} for case in full}  # the paper's three seeds on every case of the OMIGA claims
     b3c = {(s.task, s.dataset) for name in ("tier1", "tier2", "tier3", "b3c-partial") for s in sweep.suite(name)
            if s.algorithm == "b3c" and s.task not in results.FULLY_OBSERVABLE + ("pp-0.5",)}
     assert b3c == partial  # every partially observable MuJoCo case of Table 1
