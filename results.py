@@ -631,33 +631,46 @@ def colour(column: str) -> str:
     return "tab:red" if column.endswith("_coda") else "tab:blue"
 
 
-def long_runs_section(table: dict, parked: list[Run], figures: str, plt) -> str:
-    """Runs of 1e6 iterations beside the same case's 1e5 runs (mean over seeds), and a parked 1e6 run (unfinished)
-    with its evaluations so far."""
-    unfinished = [r for r in parked if "iterations" in r.case[3] and r.evaluations]
-    finished = {c for c in table if "iterations" in c[3]}
-    paragraphs = [] if finished else ["No 1e6 run has finished yet (`python sweep.py --suite headline-1e6`)."]
-    long = sorted(finished | {r.case for r in unfinished})
-    if not long:
+def long_runs_section(table: dict, runs: list[Run], reruns: list[Run], figures: str, plt) -> str:
+    """Each run of 1e6 iterations, finished (solid) or parked (dashed), a rerun paler, beside the same case's 1e5
+    runs (dotted, mean over seeds), and the CPU whose rollout of the dataset each trained on."""
+    long_runs = [(r, rerun) for rerun, group in ((False, runs), (True, reruns)) for r in group
+                 if "iterations" in r.case[3] and r.evaluations]
+    if not any(r.complete for r, _ in long_runs):
+        paragraphs = ["No 1e6 run has finished yet (`python sweep.py --suite headline-1e6`)."]
+    else:
+        paragraphs = []
+    if not long_runs:
         return paragraphs[0] + "\n"
-    fig, axes = plt.subplots(1, len(long), figsize=(5 * len(long), 3.2), squeeze=False)
-    for ax, case in zip(axes.flat, long):
-        for setting, style in ((case[3], "-"), ("", ":")):
-            for column, runs in sorted(table.get(case[:3] + (setting,), {}).items()):
-                x = np.array([e[0] for e in runs[0].evaluations])
-                y = np.array([[e[1] for e in r.evaluations] for r in runs if len(r.evaluations) == len(x)])
-                ax.plot(x, y.mean(0), style, color=colour(column),
-                        label=f"{LABELS[column]}, {x[-1]:.0e} iterations ({len(y)})")
-        for run in (r for r in unfinished if r.case == case):
+    cases = sorted({r.case for r, _ in long_runs})
+    fig, axes = plt.subplots(1, len(cases), figsize=(5 * len(cases), 3.2), squeeze=False)
+    for ax, case in zip(axes.flat, cases):
+        for column, runs in sorted(table.get(case[:3] + ("",), {}).items()):
+            x = np.array([e[0] for e in runs[0].evaluations])
+            y = np.array([[e[1] for e in r.evaluations] for r in runs if len(r.evaluations) == len(x)])
+            ax.plot(x, y.mean(0), ":", color=colour(column), label=f"{LABELS[column]}, 1e5 iterations ({len(y)})")
+        for run, rerun in (pair for pair in long_runs if pair[0].case == case):
             x, y = zip(*((e[0], e[1]) for e in run.evaluations))
-            ax.plot(x, y, "--", color=colour(run.column),
-                    label=f"{LABELS[run.column]}, seed {run.seed}, unfinished (at {x[-1]:,})")
+            status = "1e6 iterations" if run.complete else f"unfinished (at {x[-1]:,})"
+            ax.plot(x, y, "-" if run.complete else "--", color=colour(run.column), alpha=0.5 if rerun else 1.0,
+                    label=f"{LABELS[run.column]}, {status}, data mean {run.dataset['return_mean']:.1f}")
         ax.set(title=" ".join((LABELS[case[0]], case[1], case[2])), xlabel="iteration", ylabel="evaluation return")
         ax.legend(fontsize=7)
     fig.tight_layout()
-    styles = ["solid: 1e6 iterations, evaluated every 5e4"] * bool(finished) + \
-        ["dashed: a parked 1e6 run's evaluations so far"] * bool(unfinished) + ["dotted: the same case at 1e5"]
-    paragraphs += [f"{'; '.join(styles).capitalize()}.", f"![1e6 runs]({save(fig, 'long_runs.png', figures)})"]
+    styles = ["solid: 1e6 iterations, evaluated every 5e4"] * any(r.complete for r, _ in long_runs) + \
+        ["dashed: a parked 1e6 run's evaluations so far"] * any(not r.complete for r, _ in long_runs) + \
+        ["dotted: the same case at 1e5"]
+    rows = [f"| {r.name} | {r.record['starts'][-1]['cpu']} | {r.dataset['return_mean']:.1f} / "
+            f"{r.dataset['return_max']:.1f} | " + (f"{r.score:.1f}" if r.complete else
+                                                   f"unfinished: {r.evaluations[-1][1]:.1f} at {r.evaluations[-1][0]:,}")
+            + " |" for r, _ in sorted(long_runs, key=lambda pair: (pair[0].case, pair[1], pair[0].column))]
+    paragraphs += [f"{'; '.join(styles).capitalize()}; a paler line is a rerun.",
+                   f"![1e6 runs]({save(fig, 'long_runs.png', figures)})",
+                   "The CPU each ran on rolled out the dataset it trained on (an Intel Xeon's rollout differs from "
+                   "an AMD EPYC's, [docs/datasets.md](docs/datasets.md)), so only runs with the same dataset mean "
+                   "compare as a pair:",
+                   "| 1e6 run | CPU | dataset mean / max | score (mean of the last three evaluations) |\n"
+                   "|---|---|---|---|\n" + "\n".join(rows)]
     return "\n\n".join(paragraphs) + "\n"
 
 
@@ -800,7 +813,8 @@ def report(root: str = RESULTS, reps: int = 2000) -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs, reruns, parked = read_runs(root), read_reruns(root), read_parked(root)
+    runs, reruns = read_runs(root), read_reruns(root)
+    parked, parked_reruns = read_parked(root), read_parked(os.path.join(root, "reruns"))
     table = by_case(runs)
     figures = os.path.join(root, "figures")
     os.makedirs(figures, exist_ok=True)
@@ -811,7 +825,7 @@ def report(root: str = RESULTS, reps: int = 2000) -> str:
     parts = ["# Results\n\n", "Generated by `python results.py` from `results/`; do not edit by hand. The analysis of "
              "what agrees with the paper and what does not, case by case, is [results/analysis.md](results/analysis.md)."
              "\n\n## The paper's claims\n\n", claims(table, improvement, sweep, table_2, correlation), "\n", protocol(),
-             "\n## Status\n\n", status(runs, reruns), parked_text(parked)]
+             "\n## Status\n\n", status(runs, reruns), parked_text(parked + parked_reruns)]
     if table:
         parts += ["\n## Table 1: returns\n\n", main_table(table, normalised=False),
                   "\n## Table 1: normalised scores (score / dataset mean)\n\n", main_table(table, normalised=True),
@@ -824,7 +838,8 @@ def report(root: str = RESULTS, reps: int = 2000) -> str:
                   f"\n![normalised scores, as the paper's Fig. 4]({figure_4(table, figures, plt)})\n"]
         path, text = figure_5(points, correlation, figures, plt)
         parts += [f"\n![communication gain against CV, as the paper's Fig. 5]({path})\n\n{text}\n"]
-        parts += ["\n## The paper's protocol: 1e6 iterations\n\n", long_runs_section(table, parked, figures, plt)]
+        parts += ["\n## The paper's protocol: 1e6 iterations\n\n",
+                  long_runs_section(table, runs + parked, reruns + parked_reruns, figures, plt)]
         if sweep:
             parts += ["\n## Score against alpha (the paper's Fig. 3)\n\nB3C's RL coefficient alpha (Eq. 7; a higher alpha "
                       "weighs the critic more against behaviour cloning), on the seeds the sweep ran.\n\n",

@@ -127,8 +127,9 @@ def suite(name: str) -> list[Spec]:
     if name == "obs":  # the observation convention on fully observable data, where OMIGA's claim lives
         return grid(["omiga"], [("hop", "mr")], (0,), obs_convention="omiga")
     if name == "headline-1e6":  # the paper's protocol on the headline case: 1e6 iterations, evaluated every 5e4
-        return [Spec("b3c", comm, "hc-k1", "e-m2", 0, iterations=1_000_000, eval_every=50_000)
-                for comm in (True, False)]
+        pair = [Spec("b3c", comm, "hc-k1", "e-m2", 0, iterations=1_000_000, eval_every=50_000) for comm in (True, False)]
+        # B3C+CODA again, on the rollout B3C trained on where another CPU rolled out the first B3C+CODA's dataset
+        return pair + [replace(pair[0], rerun=True)]
     if name == "omiga-full":  # OMIGA on the fully observable cases, where the paper's OMIGA claims live
         return grid(["omiga"], OMIGA_FULL_CASES, (0,))
     if name == "omiga-full-seeds":  # seeds 1 and 2 of omiga-full, so that the OMIGA claims rest on three seeds

@@ -13,7 +13,7 @@ import results
 
 
 def write_run(root, name, task, dataset, seed, returns, comm, iterations=100_000, dataset_mean=1000.0, messages=None,
-              eval_every=None, alpha=None, script=None):
+              eval_every=None, alpha=None, script=None, cpu="AMD EPYC"):
     """A run record as the training scripts and sweep.py write it: run.json, and metrics.csv with a row between
     evaluations, then the evaluation row; by default the returns are the run's evaluations from the first to
     the last."""
@@ -28,7 +28,8 @@ def write_run(root, name, task, dataset, seed, returns, comm, iterations=100_000
     in_effect = {"alpha": alpha if alpha is not None else 4.0, "alpha_source": "given" if alpha is not None else
                  "paper Table 2"}
     (folder / "run.json").write_text(json.dumps({"script": script, "args": args, "in_effect": in_effect,
-                                                 "dataset": dataset_card, "starts": [], "finished": True}))
+                                                 "dataset": dataset_card, "starts": [{"iteration": 0, "cpu": cpu}],
+                                                 "finished": True}))
     with open(folder / "metrics.csv", "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["iteration", "seconds", "critic_loss", "eval_return_mean", "eval_return_std", "normalized_score",
@@ -111,10 +112,30 @@ def test_a_parked_run_shows_its_evaluations_so_far_and_no_score(study):
               False, iterations=1_000_000, eval_every=50_000)
     text, _, _ = results.report(str(study), reps=100)
     assert "- b3c__hc-k1__e-m2__0__iterations1000000: 1500.0 at 50,000, 1600.0 at 100,000" in text
-    assert "No 1e6 run has finished yet" in text and "| headline-1e6 | 0/2 |" in text
+    assert "No 1e6 run has finished yet" in text and "| headline-1e6 | 0/3 |" in text
     # drawn beside the case's 1e5 runs as far as it went
-    assert "Dashed: a parked 1e6 run's evaluations so far; dotted: the same case at 1e5." in text
+    assert "Dashed: a parked 1e6 run's evaluations so far; dotted: the same case at 1e5; a paler line is a rerun." in text
     assert "(results/figures/long_runs.png)" in text and (study / "figures" / "long_runs.png").exists()
+    assert "| b3c__hc-k1__e-m2__0__iterations1000000 | AMD EPYC | 1000.0 / 2000.0 | unfinished: 1600.0 at 100,000 |" in text
+
+
+def test_the_1e6_runs_name_the_rollout_each_trained_on(study):
+    returns = [1000.0 + 100 * i for i in range(20)]
+    write_run(study / "b3c__hc-k1__e-m2__0__iterations1000000", "in_progress", "hc-k1", "e-m2", 0, [1500.0], False,
+              iterations=1_000_000, eval_every=50_000, dataset_mean=1010.0)
+    write_run(study, "b3c_coda__hc-k1__e-m2__0__iterations1000000", "hc-k1", "e-m2", 0, returns, True,
+              iterations=1_000_000, eval_every=50_000, cpu="Intel Xeon")
+    write_run(study / "reruns" / "b3c_coda__hc-k1__e-m2__0__iterations1000000__rerun", "in_progress", "hc-k1", "e-m2",
+              0, [1400.0, 1450.0], True, iterations=1_000_000, eval_every=50_000, dataset_mean=1010.0)
+    text, _, _ = results.report(str(study), reps=100)
+    section = text.split("## The paper's protocol: 1e6 iterations")[1].split("\n## ")[0]
+    assert "No 1e6 run has finished yet" not in section
+    assert "Solid: 1e6 iterations, evaluated every 5e4; dashed: a parked 1e6 run's evaluations so far" in section
+    assert ("| b3c__hc-k1__e-m2__0__iterations1000000 | AMD EPYC | 1010.0 / 2000.0 | unfinished: 1500.0 at 50,000 |\n"
+            "| b3c_coda__hc-k1__e-m2__0__iterations1000000 | Intel Xeon | 1000.0 / 2000.0 | 2800.0 |\n"
+            "| b3c_coda__hc-k1__e-m2__0__iterations1000000__rerun | AMD EPYC | 1010.0 / 2000.0 | unfinished: 1450.0 at "
+            "100,000 |") in section
+    assert "- b3c_coda__hc-k1__e-m2__0__iterations1000000__rerun: 1400.0 at 50,000, 1450.0 at 100,000" in text
 
 
 def test_one_seed_per_case_gives_no_interval(tmp_path):

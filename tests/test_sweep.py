@@ -67,7 +67,9 @@ def test_the_study_suites_cover_the_cases_the_paper_claims_about():
            if s.algorithm == "b3c" and s.task not in results.FULLY_OBSERVABLE + ("pp-0.5",)}
     assert b3c == partial  # every partially observable MuJoCo case of Table 1
     long = sweep.suite("headline-1e6")
-    assert {s.name for s in long} == {"b3c_coda__hc-k1__e-m2__0__iterations1000000", "b3c__hc-k1__e-m2__0__iterations1000000"}
+    assert [s.name for s in long] == ["b3c_coda__hc-k1__e-m2__0__iterations1000000",
+                                      "b3c__hc-k1__e-m2__0__iterations1000000",
+                                      "b3c_coda__hc-k1__e-m2__0__iterations1000000__rerun"]
     assert "1000000" in long[0].command(100_000, 10_000) and "50000" in long[0].command(100_000, 10_000)
 
 
