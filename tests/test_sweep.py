@@ -66,6 +66,11 @@ def test_the_study_suites_cover_the_cases_the_paper_claims_about():
     b3c = {(s.task, s.dataset) for name in ("tier1", "tier2", "tier3", "b3c-partial") for s in sweep.suite(name)
            if s.algorithm == "b3c" and s.task not in results.FULLY_OBSERVABLE + ("pp-0.5",)}
     assert b3c == partial  # every partially observable MuJoCo case of Table 1
+    # every cell of Table 1, at the protocol's settings: both algorithms, both variants, the paper's three seeds
+    cells = {(s.algorithm, s.comm, s.task, s.dataset, s.seed) for name in sweep.SUITES for s in sweep.suite(name)
+             if not s.rerun and s.alpha is None and s.obs_convention == "raw" and s.iterations is None}
+    assert cells == {(a, comm, t, d, seed) for t, d in results.PAPER_TABLE_1 for a in ("b3c", "omiga")
+                     for comm in (True, False) for seed in (0, 1, 2)}
     long = sweep.suite("headline-1e6")
     assert [s.name for s in long] == ["b3c_coda__hc-k1__e-m2__0__iterations1000000",
                                       "b3c__hc-k1__e-m2__0__iterations1000000",
