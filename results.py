@@ -799,7 +799,10 @@ def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlati
             "for a probability of improvement, 0 for a correlation) on the side the paper finds, or includes it "
             "where the paper finds no gain; a count claim is judged by its count. Until every case of a claim has run "
             "with the paper's three seeds its verdict is open, with what the cases so far show.")
-    return "\n".join(lines) + "\n\n" + rule + "\n"
+    suites = ("The suites of `sweep.py` that bring the claims their missing runs: `omiga-full-seeds` the OMIGA count; "
+              "`b3c-partial-seeds` B3C under partial observability and Fig. 5; `b3c-full` B3C under full observability; "
+              "`omiga-partial` OMIGA under partial observability; all of these and `predator-prey` the 31-of-33 claim.")
+    return "\n".join(lines) + "\n\n" + rule + "\n\n" + suites + "\n"
 
 
 # ---------------------------------------------------------------------------------------------------
