@@ -636,10 +636,8 @@ def long_runs_section(table: dict, runs: list[Run], reruns: list[Run], figures: 
     runs (dotted, mean over seeds), and the CPU whose rollout of the dataset each trained on."""
     long_runs = [(r, rerun) for rerun, group in ((False, runs), (True, reruns)) for r in group
                  if "iterations" in r.case[3] and r.evaluations]
-    if not any(r.complete for r, _ in long_runs):
-        paragraphs = ["No 1e6 run has finished yet (`python sweep.py --suite headline-1e6`)."]
-    else:
-        paragraphs = []
+    finished, unfinished = any(r.complete for r, _ in long_runs), any(not r.complete for r, _ in long_runs)
+    paragraphs = [] if finished else ["No 1e6 run has finished yet (`python sweep.py --suite headline-1e6`)."]
     if not long_runs:
         return paragraphs[0] + "\n"
     cases = sorted({r.case for r, _ in long_runs})
@@ -657,9 +655,8 @@ def long_runs_section(table: dict, runs: list[Run], reruns: list[Run], figures: 
         ax.set(title=" ".join((LABELS[case[0]], case[1], case[2])), xlabel="iteration", ylabel="evaluation return")
         ax.legend(fontsize=7)
     fig.tight_layout()
-    styles = ["solid: 1e6 iterations, evaluated every 5e4"] * any(r.complete for r, _ in long_runs) + \
-        ["dashed: a parked 1e6 run's evaluations so far"] * any(not r.complete for r, _ in long_runs) + \
-        ["dotted: the same case at 1e5"]
+    styles = ["solid: 1e6 iterations, evaluated every 5e4"] * finished + \
+        ["dashed: a parked 1e6 run's evaluations so far"] * unfinished + ["dotted: the same case at 1e5"]
     rows = [f"| {r.name} | {r.record['starts'][-1]['cpu']} | {r.dataset['return_mean']:.1f} / "
             f"{r.dataset['return_max']:.1f} | " + (f"{r.score:.1f}" if r.complete else
                                                    f"unfinished: {r.evaluations[-1][1]:.1f} at {r.evaluations[-1][0]:,}")

@@ -109,9 +109,12 @@ TIER_3_TABLE_2_ALPHA = {("hc-k1", "m2"): 4, ("hc-k0", "m1-m2"): 1}
 # partially observable MuJoCo cases run by tier1 and tier2 (and hc-k1 m2 at Table 2's alpha by tier3)
 PARTIAL_CASES_RUN = {("hc-k1", "e-m1"), ("hc-k1", "e-m2"), ("sw-k0", "e-m2"), ("hc-k0", "m1-m2"), ("hc-k1", "e"),
                      ("hc-k1", "m2")}
-# the MuJoCo cases of Table 1: fully and partially observable
-FULL_CASES = [(t, d) for t in ("hop", "ant", "hc") for d in ("e", "m", "mr", "me")]
-PARTIAL_CASES = [(t, d) for t in ("hc-k0", "hc-k1", "sw-k0") for d in ("e", "m1", "m2", "e-m1", "e-m2", "m1-m2")]
+# the cases of Table 1 in the paper's row order: fully observable MuJoCo, partially observable MuJoCo, predator-prey
+FULL_CASES = [case for case in results.PAPER_TABLE_1 if case[0] in results.FULLY_OBSERVABLE]
+PREDATOR_PREY_CASES = [case for case in results.PAPER_TABLE_1 if case[0].startswith("pp-")]
+PARTIAL_CASES = [case for case in results.PAPER_TABLE_1 if case not in FULL_CASES + PREDATOR_PREY_CASES]
+# the partially observable MuJoCo cases that tiers 1-3 do not run, where B3C has seed 0 only (b3c-partial)
+B3C_PARTIAL_CASES = [case for case in PARTIAL_CASES if case not in PARTIAL_CASES_RUN]
 # the fully observable cases but tier 2's hop mr, which has its three seeds
 OMIGA_FULL_CASES = [case for case in FULL_CASES if case != ("hop", "mr")]
 SUITES = ("tier1", "tier2", "tier3", "obs", "headline-1e6", "omiga-full", "b3c-partial", "reruns", "omiga-full-seeds",
@@ -139,16 +142,15 @@ def suite(name: str) -> list[Spec]:
     if name == "omiga-full-seeds":  # seeds 1 and 2 of omiga-full, so that the OMIGA claims rest on three seeds
         return grid(["omiga"], OMIGA_FULL_CASES, (1, 2))
     if name == "b3c-partial":  # B3C on the partially observable MuJoCo cases that tier 1 and 2 do not hold
-        return grid(["b3c"], [case for case in PARTIAL_CASES if case not in PARTIAL_CASES_RUN], (0,))
+        return grid(["b3c"], B3C_PARTIAL_CASES, (0,))
     if name == "b3c-partial-seeds":  # seeds 1 and 2 where B3C has seed 0 only, so that Fig. 5 has three a point
-        return grid(["b3c"], [case for case in PARTIAL_CASES if case not in PARTIAL_CASES_RUN] + [("hc-k1", "m2")],
-                    (1, 2))
+        return grid(["b3c"], B3C_PARTIAL_CASES + [("hc-k1", "m2")], (1, 2))
     if name == "omiga-partial":  # OMIGA under partial observability, where the paper finds it gains little
         return grid(["omiga"], PARTIAL_CASES, seeds)
     if name == "b3c-full":  # B3C under full observability, where the paper finds communication adds little
         return grid(["b3c"], FULL_CASES, seeds)
     if name == "predator-prey":  # both algorithms on every predator-prey dataset of Table 1
-        return grid(["b3c", "omiga"], [("pp-0.5", d) for d in ("e", "m", "e-m")], seeds)
+        return grid(["b3c", "omiga"], PREDATOR_PREY_CASES, seeds)
     if name == "reruns":  # seed 0 again of the +CODA cases committed before runs kept their final actor
         committed = suite("tier1") + suite("tier2") + suite("tier3") + grid(["omiga"], [("hc-k1", "e")], (0,))
         return list(dict.fromkeys(replace(spec, rerun=True) for spec in committed
