@@ -641,7 +641,7 @@ def long_runs_section(table: dict, runs: list[Run], reruns: list[Run], figures: 
     if not long_runs:
         return paragraphs[0] + "\n"
     cases = sorted({r.case for r, _ in long_runs})
-    fig, axes = plt.subplots(1, len(cases), figsize=(5 * len(cases), 3.2), squeeze=False)
+    fig, axes = plt.subplots(1, len(cases), figsize=(6.5 * len(cases), 4.4), squeeze=False)
     for ax, case in zip(axes.flat, cases):
         for column, runs in sorted(table.get(case[:3] + ("",), {}).items()):
             x = np.array([e[0] for e in runs[0].evaluations])
@@ -653,7 +653,7 @@ def long_runs_section(table: dict, runs: list[Run], reruns: list[Run], figures: 
             ax.plot(x, y, "-" if run.complete else "--", color=colour(run.column), alpha=0.5 if rerun else 1.0,
                     label=f"{LABELS[run.column]}, {status}, data mean {run.dataset['return_mean']:.1f}")
         ax.set(title=" ".join((LABELS[case[0]], case[1], case[2])), xlabel="iteration", ylabel="evaluation return")
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=2)  # below the axes, off the curves
     fig.tight_layout()
     styles = ["solid: 1e6 iterations, evaluated every 5e4"] * finished + \
         ["dashed: a parked 1e6 run's evaluations so far"] * unfinished + ["dotted: the same case at 1e5"]
