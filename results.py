@@ -414,9 +414,15 @@ def aggregates(table: dict, reps: int, improvement: dict) -> str:
 ABLATIONS = ("own", "others-shuffled", "others-mean", "self-only", "output-shuffled", "output-mean")
 
 
+def same_rollout(a: Run, b: Run) -> bool:
+    """Whether two runs trained on the same rollout of a dataset (the mean return tells rollouts apart; older
+    records have no fingerprint)."""
+    return round(a.dataset["return_mean"], 1) == round(b.dataset["return_mean"], 1)
+
+
 def message_table(runs: list[Run], table: dict) -> str:
     """Every +CODA run's final actor under the message ablations, beside the same case's run without
-    communication (same seed)."""
+    communication (same seed, trained on the same rollout of the dataset)."""
     rows = sorted((r for r in runs if r.complete and r.messages and r.column.endswith("_coda")),
                   key=lambda r: (r.column, row_key(r.args["task"], r.args["dataset"]), r.setting, r.seed))
     if not rows:
@@ -425,7 +431,7 @@ def message_table(runs: list[Run], table: dict) -> str:
              "|---|---|---|" + "---|" * len(ABLATIONS)]
     for r in rows:
         family = r.column.split("_")[0]
-        base = [b.score for b in table[r.case].get(family, []) if b.seed == r.seed]
+        base = [b.score for b in table[r.case].get(family, []) if b.seed == r.seed and same_rollout(b, r)]
         observability = "full" if r.args["task"] in FULLY_OBSERVABLE else "partial"
         cells = [f"{r.messages[m][0]:.1f}" if m in r.messages else "-" for m in ABLATIONS]
         lines.append(f"| {r.name} | {observability} | {f'{base[0]:.1f}' if base else '-'} | " + " | ".join(cells) + " |")
@@ -479,15 +485,20 @@ def alpha_table(sweep: dict, table_2: dict) -> str:
 
 
 def settings_table(table: dict) -> str:
-    """Cases run off the protocol's settings (an alpha sweep, another observation convention)."""
+    """Cases run off the protocol's settings (an alpha sweep, another observation convention, another run length),
+    with the dataset mean each variant's runs saw (two where its runs saw rollouts from different CPUs)."""
     cases = sorted(c for c in table if c[3] != "")
     if not cases:
         return "None yet.\n"
-    lines = ["| algorithm | task-dataset | setting | without comm | with comm |", "|---|---|---|---|---|"]
+    lines = ["| algorithm | task-dataset | setting | without comm | with comm | dataset mean, without / with |",
+             "|---|---|---|---|---|---|"]
     for family, task, dataset, setting in cases:
         columns = table[(family, task, dataset, setting)]
-        lines.append(f"| {LABELS[family]} | {task} {dataset} | {setting} | {fmt([r.score for r in columns.get(family, [])])} | "
-                     f"{fmt([r.score for r in columns.get(family + '_coda', [])])} |")
+        without, with_comm = columns.get(family, []), columns.get(family + "_coda", [])
+        means = " / ".join(" or ".join(sorted({f"{r.dataset['return_mean']:.1f}" for r in runs})) or "-"
+                           for runs in (without, with_comm))
+        lines.append(f"| {LABELS[family]} | {task} {dataset} | {setting} | {fmt([r.score for r in without])} | "
+                     f"{fmt([r.score for r in with_comm])} | {means} |")
     return "\n".join(lines) + "\n"
 
 
@@ -855,7 +866,8 @@ def report(root: str = RESULTS, reps: int = 2000) -> str:
 
 MESSAGES_TEXT = """Each +CODA run's final actor (`results/<run>/actor.pt`) evaluated on its training seed's evaluation
 episodes with what it hears replaced (`--eval-only ... --messages <ablation>`), beside the same seed's run
-without communication. `others-shuffled`, `others-mean` and `self-only` keep every agent's own message c^i and
+without communication on the same rollout of the dataset (`-` where there is none: most reruns rolled out their
+data on another CPU than the committed runs). `others-shuffled`, `others-mean` and `self-only` keep every agent's own message c^i and
 replace only what the other agents send: their messages of another evaluation environment (a new
 derangement every step), their mean over the environments, or nothing (attention on the agent itself). A
 drop from `own` to `others-shuffled` measures how much the actor relies on what the others send, not what

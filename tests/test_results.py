@@ -138,6 +138,22 @@ def test_the_1e6_runs_name_the_rollout_each_trained_on(study):
     assert "- b3c_coda__hc-k1__e-m2__0__iterations1000000__rerun: 1400.0 at 50,000, 1450.0 at 100,000" in text
 
 
+def test_runs_on_different_rollouts_are_not_set_side_by_side_as_a_pair(study):
+    """A +CODA run whose same-seed run without communication trained on another CPU's rollout: the message table
+    gives it no X, and the other-settings row names both datasets' means."""
+    write_run(study, "b3c__hc-k1__e-m2__0__iterations1000000", "hc-k1", "e-m2", 0, [1000.0] * 20, False,
+              iterations=1_000_000, eval_every=50_000, dataset_mean=1010.0)
+    write_run(study, "b3c_coda__hc-k1__e-m2__0__iterations1000000", "hc-k1", "e-m2", 0, [2000.0] * 20, True,
+              iterations=1_000_000, eval_every=50_000, messages={"own": [2000.0, 5.0]})
+    write_run(study / "reruns", "b3c_coda__hc-k1__e-m2__0__iterations1000000__rerun", "hc-k1", "e-m2", 0,
+              [3000.0] * 20, True, iterations=1_000_000, eval_every=50_000, dataset_mean=1010.0,
+              messages={"own": [3000.0, 5.0]})
+    text, _, _ = results.report(str(study), reps=100)
+    assert "| b3c_coda__hc-k1__e-m2__0__iterations1000000 | partial | - | 2000.0 |" in text
+    assert "| b3c_coda__hc-k1__e-m2__0__iterations1000000__rerun | partial | 1000.0 | 3000.0 |" in text
+    assert "| B3C | hc-k1 e-m2 | iterations1000000 | 1000.0 (1) | 2000.0 (1) | 1010.0 / 1000.0 |" in text
+
+
 def test_one_seed_per_case_gives_no_interval(tmp_path):
     """A stratified bootstrap over one run per case resamples nothing; its 'interval' is not shown as one."""
     for task in ("hc-k1", "sw-k0"):
