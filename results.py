@@ -662,7 +662,8 @@ def long_runs_section(table: dict, runs: list[Run], reruns: list[Run], figures: 
             x, y = zip(*((e[0], e[1]) for e in run.evaluations))
             status = "1e6 iterations" if run.complete else f"unfinished (at {x[-1]:,})"
             ax.plot(x, y, "-" if run.complete else "--", color=colour(run.column), alpha=0.5 if rerun else 1.0,
-                    label=f"{LABELS[run.column]}, {status}, data mean {run.dataset['return_mean']:.1f}")
+                    label=f"{LABELS[run.column]}{' rerun' if rerun else ''}, {status}, data mean "
+                          f"{run.dataset['return_mean']:.1f}")
         ax.set(title=" ".join((LABELS[case[0]], case[1], case[2])), xlabel="iteration", ylabel="evaluation return")
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=2)  # below the axes, off the curves
     fig.tight_layout()
