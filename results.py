@@ -865,20 +865,20 @@ def report(root: str = RESULTS, reps: int = 2000) -> str:
     return "".join(parts), readme_table(table, improvement), docs
 
 
-MESSAGES_TEXT = """Each +CODA run's final actor (`results/<run>/actor.pt`) evaluated on its training seed's evaluation
-episodes with what it hears replaced (`--eval-only ... --messages <ablation>`), beside the same seed's run
-without communication on the same rollout of the dataset (`-` where there is none: most reruns rolled out their
-data on another CPU than the committed runs). `others-shuffled`, `others-mean` and `self-only` keep every agent's own message c^i and
-replace only what the other agents send: their messages of another evaluation environment (a new
-derangement every step), their mean over the environments, or nothing (attention on the agent itself). A
-drop from `own` to `others-shuffled` measures how much the actor relies on what the others send, not what
-that carries: on the controls, the fully observable and expert cases, the others can tell an agent nothing
-new, yet an actor may still compute with their messages (the fully observable rows below). Only a drop
-beyond the controls' says that the messages carry what an agent cannot observe.
+MESSAGES_TEXT = """Each +CODA run's final actor (`results/<run>/actor.pt`) evaluated on its training seed's
+evaluation episodes with what it hears replaced (`--eval-only ... --messages <ablation>`), beside the same
+seed's run without communication on the same rollout of the dataset (`-` where there is none: most reruns
+rolled out their data on another CPU than the committed runs). `others-shuffled`, `others-mean` and
+`self-only` keep every agent's own message c^i and replace only what the other agents send: their messages of
+another evaluation environment (a new derangement every step), their mean over the environments, or nothing
+(attention on the agent itself). A drop from `own` to `others-shuffled` measures how much the actor relies on
+what the others send, not what that carries: on the controls, the fully observable and expert cases, the
+others can tell an agent nothing new, yet an actor may still compute with their messages (the fully observable
+rows below). Only a drop beyond the controls' says that the messages carry what an agent cannot observe.
 `output-shuffled` and `output-mean` replace the communication module's whole output, the agent's own message
 included, so a drop there does not say that the others' messages matter. Runs recorded before the fair
-ablation have only the output ablations (`-`: not measured); the reruns (`__rerun`) measure them on seed 0
-of those cases.
+ablation have only the output ablations (`-`: not measured); the reruns (`__rerun`) measure them on seed 0 of
+those cases.
 
 """
 
