@@ -134,7 +134,8 @@ def rollout(task: str, policy_paths: list[str], episodes: int, seed: int, progre
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the policy's forward pass is tiny: a second thread only waits (3x slower, 2 busy cores)
     try:
-        return _rollout(task, policy_paths, episodes, seed, num_envs, progress)
+        with torch.random.fork_rng(devices=[]):  # loading a policy builds a network: leave the caller's stream alone
+            return _rollout(task, policy_paths, episodes, seed, num_envs, progress)
     finally:
         torch.set_num_threads(threads)
 
@@ -266,6 +267,7 @@ def build(task: str, quality: str, episodes: int | None = None, seed: int = 0) -
               f"polic{'y' if len(paths) == 1 else 'ies'} -> {path}", file=sys.stderr)
         dataset = rollout(task, paths, episodes, seed)
         save(dataset, path)
+        dataset.info["built"] = True  # not saved: a run records whether it rolled its dataset out or read it
         return dataset
 
 
@@ -336,7 +338,8 @@ def load(task: str, dataset: str, episodes: int | None = None, seed: int = 0) ->
     if dataset in MIXTURES:
         names, fraction = MIXTURES[dataset]
         parts = [build(task, name, episodes, seed).first_episodes(fraction) for name in names]
-        return concatenate(parts, {"task": task, "mixture": dataset, "fraction": fraction})
+        return concatenate(parts, {"task": task, "mixture": dataset, "fraction": fraction,
+                                   "built": any(part.info.get("built", False) for part in parts)})
     if dataset in QUALITIES:
         return build(task, dataset, episodes, seed)
     raise unknown_dataset(dataset)

@@ -465,8 +465,6 @@ def train(args: Args):
         print(f"{run_dir} is finished: its checkpoint is at iteration {checkpoint['iteration']:,}")
         return
     device = choose_device(args.device)
-    torch.manual_seed(args.seed)
-    np.random.seed(args.seed)
     env_sizes = envs.make(args.task, 1)
     N, act_dim, state_dim = env_sizes.n_agents, env_sizes.act_dim, env_sizes.state_dim
     episodes = evaluation_episodes(args.eval_episodes, args.task)
@@ -476,6 +474,7 @@ def train(args: Args):
             dataset = data.with_omiga_obs(dataset, args.task)
     except (ValueError, FileNotFoundError) as error:
         raise SystemExit(f"error: {error}") from None
+    dataset_built = dataset.info.get("built", False)  # rolled out by this process rather than read
     obs_convention, obs_dim = dataset.info.get("obs_convention", "raw"), dataset.obs.shape[-1]  # published: "omiga"
     if obs_convention == "omiga":  # as the official code: the mixer sees the agents' z-scored vectors, not the state
         dataset.state = official_mixer_input(dataset.obs)
@@ -484,6 +483,8 @@ def train(args: Args):
                                          "fingerprint": data.fingerprint(dataset)}
     if checkpoint is not None and checkpoint["dataset"] != dataset_card:
         raise SystemExit(f"--resume {run_dir}: " + other_dataset(run_dir, checkpoint["dataset"], dataset_card))
+    torch.manual_seed(args.seed)  # here, after the dataset: a run that builds it starts as one that reads it
+    np.random.seed(args.seed)
     buffer = data.ReplayBuffer(dataset, device, seed=args.seed, time_limits_terminal=args.time_limits_terminal)
     del dataset
     print(f"dataset {args.task} {args.dataset}: {len(buffer.transitions):,} transitions, "
@@ -506,7 +507,8 @@ def train(args: Args):
     write_text_atomic(os.path.join(run_dir, "args.md"), "| argument | value |\n|---|---|\n" +
                       "".join(f"| {k} | {v} |\n" for k, v in asdict(args).items()))
     write_text_atomic(os.path.join(run_dir, "dataset.json"), json.dumps(dataset_card, indent=1))
-    start_run_record(os.path.join(run_dir, "run.json"), args, in_effect, dataset_card, start_iteration)
+    start_run_record(os.path.join(run_dir, "run.json"), args, in_effect, dataset_card, start_iteration,
+                     dataset_built)
     wandb_run = start_wandb(args, run_dir) if args.track else None
     # TensorBoard (`tensorboard --logdir runs`): the rows of metrics.csv; a resumed run drops the events past its
     # checkpoint (purge_step), which it writes again
@@ -746,7 +748,8 @@ def other_dataset(run_dir: str, trained_on: dict, here: dict) -> str:
             f"{run_dir} (and a parked copy, results/<run>/in_progress/) to train it again on this dataset")
 
 
-def start_run_record(path: str, args, in_effect: dict, dataset_card: dict, start_iteration: int):
+def start_run_record(path: str, args, in_effect: dict, dataset_card: dict, start_iteration: int,
+                     dataset_built: bool):
     """run.json: every argument, what was in effect, the dataset, and for every start (the first and each
     resume) the machine and the code; "finished" once the last evaluation is written."""
     record = {"script": SCRIPT, "args": asdict(args), "in_effect": in_effect, "dataset": dataset_card, "starts": [],
@@ -755,7 +758,7 @@ def start_run_record(path: str, args, in_effect: dict, dataset_card: dict, start
         with open(path) as f:
             record["starts"] = json.load(f)["starts"]
     record["starts"].append({"iteration": start_iteration, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                             **machine_and_code()})
+                             "dataset_built": dataset_built, **machine_and_code()})
     write_text_atomic(path, json.dumps(record, indent=1))
 
 

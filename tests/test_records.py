@@ -371,3 +371,16 @@ def test_results_help_prints_help_and_writes_nothing(tmp_path):
                             timeout=120)
     assert result.returncode == 0 and "usage" in result.stdout.lower() and "--reps" in result.stdout
     assert os.stat(os.path.join(ROOT, "RESULTS.md")).st_mtime_ns == before
+
+
+@pytest.mark.parametrize("script", ["b3c_coda.py", "omiga_coda.py"])
+def test_a_run_that_builds_its_dataset_equals_the_run_that_reads_it_from_the_cache(tmp_path, monkeypatch, script):
+    monkeypatch.setenv("CODA_DATA_DIR", str(tmp_path / "cache"))  # empty: the first run rolls the dataset out
+    argv = ["--task", "pp-0.5", "--dataset", "e", "--dataset-episodes", "40", "--iterations", "40", "--log-every",
+            "10", "--eval-every", "40", "--eval-episodes", "1", "--hidden", "32", "--threads", "1"]
+    jobs = [[argv + ["--run-name", name], None] for name in ("built", "cached")]
+    assert [code for code, _, _ in run_warm(script, jobs, tmp_path)] == [0, 0]
+    built, cached = (losses_and_evaluations(tmp_path / "runs" / name / "metrics.csv") for name in ("built", "cached"))
+    assert built == cached and len(built) == 4
+    starts = [json.load(open(tmp_path / "runs" / name / "run.json"))["starts"] for name in ("built", "cached")]
+    assert [s[0]["dataset_built"] for s in starts] == [True, False]
