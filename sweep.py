@@ -9,7 +9,7 @@ Each run is a subprocess of b3c_coda.py or omiga_coda.py with one torch thread, 
 would choose (plus `__alpha<value>` off Table 2's alpha, `__obs_<convention>` off the raw observations). A
 finished run is skipped, an unfinished one resumes from its checkpoint, and a failed one is reported with the
 tail of its log while the rest go on. When a run finishes, its run.json, metrics.csv, args.md and dataset.json are
-copied to results/<run>/; a +CODA run also commits its final actor (actor.pt, float16) and its returns under the
+copied to results/<run>/; a +CODA run also commits its final actor (actor.pt, float32) and its returns under the
 message ablations (messages.json). A rerun (`--suite reruns`: a committed run's setting and seed again, under the
 name plus `__rerun`) is recorded in results/reruns/<run>/ instead. `python results.py` then writes RESULTS.md
 from results/.
@@ -117,7 +117,7 @@ PARTIAL_CASES = [case for case in results.PAPER_TABLE_1 if case not in FULL_CASE
 B3C_PARTIAL_CASES = [case for case in PARTIAL_CASES if case not in PARTIAL_CASES_RUN]
 # the fully observable cases but tier 2's hop mr, which has its three seeds
 OMIGA_FULL_CASES = [case for case in FULL_CASES if case != ("hop", "mr")]
-SUITES = ("tier1", "tier2", "tier3", "obs", "headline-1e6", "omiga-full", "b3c-partial", "reruns", "omiga-full-seeds",
+SUITES = ("tier1", "tier2", "tier3", "obs", "headline-1e6", "full-1e6", "omiga-full", "b3c-partial", "reruns", "omiga-full-seeds",
           "b3c-partial-seeds", "omiga-partial", "b3c-full", "predator-prey")
 
 
@@ -137,6 +137,8 @@ def suite(name: str) -> list[Spec]:
         pair = [Spec("b3c", comm, "hc-k1", "e-m2", 0, iterations=1_000_000, eval_every=50_000) for comm in (True, False)]
         # B3C+CODA again, on the rollout B3C trained on where another CPU rolled out the first B3C+CODA's dataset
         return pair + [replace(pair[0], rerun=True)]
+    if name == "full-1e6":  # the paper's protocol on fully observable hc e, where B3C+CODA should add little
+        return [Spec("b3c", comm, "hc", "e", 0, iterations=1_000_000, eval_every=50_000) for comm in (True, False)]
     if name == "omiga-full":  # OMIGA on the fully observable cases, where the paper's OMIGA claims live
         return grid(["omiga"], OMIGA_FULL_CASES, (0,))
     if name == "omiga-full-seeds":  # seeds 1 and 2 of omiga-full, so that the OMIGA claims rest on three seeds
@@ -193,14 +195,10 @@ ABLATIONS = ("own", "others-shuffled", "others-mean", "self-only", "output-shuff
 
 
 def commit_actor(run_dir: str, target: str) -> str:
-    """results/<run>/actor.pt: the final model.pt with its weights stored in float16 (about half the size),
-    so that any evaluation, ablation or picture can be redone without training again."""
-    import torch
-
-    saved = torch.load(os.path.join(run_dir, "model.pt"), map_location="cpu", weights_only=True)
-    saved["actor"] = {k: v.half() if v.is_floating_point() else v for k, v in saved["actor"].items()}
+    """results/<run>/actor.pt: the final model.pt as it was evaluated (float32), so that any evaluation, ablation
+    or picture can be redone without training again, and the ablation's "own" is the run's final evaluation."""
     tmp, path = os.path.join(target, f"actor.pt.tmp.{os.getpid()}"), os.path.join(target, "actor.pt")
-    torch.save(saved, tmp)
+    shutil.copyfile(os.path.join(run_dir, "model.pt"), tmp)
     os.replace(tmp, path)
     return path
 

@@ -100,7 +100,9 @@ def test_local_sweep_collects_skips_and_resumes(tiny_pp, tmp_path, capsys):
     assert set(messages) == {"actor", "episodes", *sweep.ABLATIONS} and messages["episodes"] == 2
     assert json.load(open(coda / "run.json"))["finished"]
     actor = torch.load(coda / "actor.pt", weights_only=True)["actor"]
-    assert all(v.dtype == torch.float16 for v in actor.values() if v.is_floating_point())
+    assert all(v.dtype == torch.float32 for v in actor.values() if v.is_floating_point())
+    final = json.load(open(coda / "run.json"))["final_evaluation"]["eval_return_mean"]
+    assert messages["own"][0] == pytest.approx(final, abs=1e-9)  # the committed actor is the one evaluated
     assert sweep.main(sweep_args(tmp_path, tiny_pp, task="pp-0.5")) == 0  # everything done: nothing runs again
     assert "2/2 runs done; 0 to run" in capsys.readouterr().out
 
