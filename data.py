@@ -193,8 +193,13 @@ def _episode_rows(steps: dict, finals: dict, e: int) -> Dataset:
     t = np.flatnonzero(steps["recording"][e])
     ended = t[steps["terminated"][e, t] | steps["truncated"][e, t]]
     order = np.argsort(np.concatenate([2 * t, 2 * ended + 1]))  # a final row follows its episode's last step
-    rows = lambda step_values, final_values: np.concatenate([step_values, final_values])[order]  # noqa: E731
-    zeros = lambda x: np.zeros((len(ended),) + x.shape[2:], x.dtype)  # noqa: E731
+
+    def rows(step_values, final_values):
+        return np.concatenate([step_values, final_values])[order]
+
+    def zeros(x):
+        return np.zeros((len(ended),) + x.shape[2:], x.dtype)
+
     final_state = np.array([finals[s, e][0] for s in ended], np.float32)
     final_state = final_state.reshape((len(ended),) + steps["state"].shape[2:])
     final_obs = np.array([finals[s, e][1] for s in ended], np.float32).reshape((len(ended),) + steps["obs"].shape[2:])

@@ -10,7 +10,6 @@ reached its --iterations. Aggregates over tasks use rliable (Agarwal et al. 2021
 improvement. The same results/ give the same bytes.
 """
 
-import csv
 import json
 import logging
 import os
@@ -19,50 +18,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+import sweep
+from sweep import FULLY_OBSERVABLE, PAPER_TABLE_1, evaluation_iterations, read_metrics
+
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 COLUMNS = ("omiga", "b3c", "omiga_coda", "b3c_coda")
 LABELS = {"omiga": "OMIGA", "b3c": "B3C", "omiga_coda": "OMIGA+CODA", "b3c_coda": "B3C+CODA"}
-FULLY_OBSERVABLE = ("hop", "ant", "hc")
-
-# The paper's Table 1 (3 seeds, 1e6 iterations, its own datasets): mean and std of OMIGA, B3C (FACMAC+B3C),
-# OMIGA+CODA and B3C+CODA, shown beside ours.
-PAPER_TABLE_1 = {
-    ("hop", "e"): ((1244.9, 424.8), (3619.7, 1.6), (1031.5, 672.4), (3592.8, 25.1)),
-    ("hop", "m"): ((975.5, 294.4), (3242.7, 129.1), (1091.2, 51.6), (3253.8, 33.8)),
-    ("hop", "mr"): ((840.5, 249.1), (736.8, 469.4), (1622.0, 441.8), (1327.9, 269.0)),
-    ("hop", "me"): ((1313.4, 647.2), (3328.0, 369.8), (1430.6, 817.5), (3572.1, 60.9)),
-    ("ant", "e"): ((2048.6, 11.8), (2162.8, 46.0), (2052.0, 6.2), (2193.3, 56.3)),
-    ("ant", "m"): ((1421.4, 10.1), (1516.5, 14.8), (1414.6, 3.3), (1521.5, 838.1)),
-    ("ant", "mr"): ((1085.8, 67.9), (1259.8, 302.4), (1022.3, 54.8), (954.0, 78.1)),
-    ("ant", "me"): ((1291.8, 869.0), (2077.6, 194.2), (1894.7, 44.1), (2080.1, 154.1)),
-    ("hc", "e"): ((3148.2, 172.5), (5403.5, 169.7), (3674.8, 441.9), (5447.2, 453.3)),
-    ("hc", "m"): ((2684.2, 43.8), (4756.6, 56.3), (2544.0, 85.8), (4707.6, 191.6)),
-    ("hc", "mr"): ((2339.4, 205.6), (4602.6, 150.2), (2469.0, 164.0), (4798.7, 33.2)),
-    ("hc", "me"): ((2809.2, 1021.1), (5413.7, 99.4), (2622.5, 77.6), (5517.5, 45.1)),
-    ("hc-k0", "e"): ((1390.1, 5.2), (1396.8, 4.5), (1388.1, 3.6), (1390.8, 13.5)),
-    ("hc-k0", "m1"): ((1106.3, 1.1), (1141.6, 18.9), (1119.0, 10.0), (1209.2, 16.0)),
-    ("hc-k0", "m2"): ((847.6, 20.0), (1195.0, 51.9), (839.0, 16.2), (1318.6, 54.9)),
-    ("hc-k0", "e-m1"): ((1199.5, 14.1), (1307.1, 27.3), (1129.9, 38.6), (1306.4, 70.8)),
-    ("hc-k0", "e-m2"): ((1097.9, 19.3), (1230.0, 40.5), (956.9, 63.3), (1330.0, 24.0)),
-    ("hc-k0", "m1-m2"): ((1027.3, 11.0), (1210.1, 22.8), (1003.7, 19.3), (1395.0, 13.1)),
-    ("hc-k1", "e"): ((3760.8, 5.1), (3760.5, 24.2), (3764.6, 3.9), (3786.9, 41.9)),
-    ("hc-k1", "m1"): ((2017.3, 18.1), (2508.1, 55.7), (1999.0, 33.6), (2645.0, 53.8)),
-    ("hc-k1", "m2"): ((1196.5, 80.9), (2187.8, 66.7), (1283.2, 13.6), (2338.2, 53.8)),
-    ("hc-k1", "e-m1"): ((2112.3, 72.5), (2682.0, 175.4), (2074.2, 69.5), (3762.1, 64.1)),
-    ("hc-k1", "e-m2"): ((1088.2, 110.6), (1102.8, 349.8), (1212.1, 46.5), (3320.6, 319.2)),
-    ("hc-k1", "m1-m2"): ((1633.5, 48.0), (2222.6, 84.1), (1525.3, 158.0), (2531.1, 37.2)),
-    ("sw-k0", "e"): ((430.7, 1.4), (430.3, 2.6), (430.7, 1.8), (432.1, 3.3)),
-    ("sw-k0", "m1"): ((288.3, 1.0), (289.5, 1.1), (288.3, 1.1), (289.1, 0.2)),
-    ("sw-k0", "m2"): ((142.6, 1.6), (155.3, 1.7), (139.0, 0.7), (138.3, 16.0)),
-    ("sw-k0", "e-m1"): ((261.4, 19.2), (297.1, 53.8), (295.1, 2.6), (330.3, 9.2)),
-    ("sw-k0", "e-m2"): ((148.2, 3.5), (211.9, 8.4), (149.6, 13.3), (363.8, 37.2)),
-    ("sw-k0", "m1-m2"): ((205.8, 20.7), (189.9, 7.7), (209.7, 36.8), (276.6, 3.1)),
-    ("pp-0.5", "e"): ((186.1, 61.9), (183.5, 4.5), (192.4, 52.0), (189.1, 56.6)),
-    ("pp-0.5", "m"): ((40.9, 9.2), (87.7, 29.1), (43.1, 13.4), (88.6, 32.3)),
-    ("pp-0.5", "e-m"): ((91.7, 28.0), (163.4, 83.5), (129.7, 24.1), (183.6, 56.2)),
-}
-
-
 PROTOCOL_ITERATIONS = 100_000  # the study's default run length; other lengths are a setting of their own
 
 
@@ -127,56 +88,17 @@ class Run:
         return self.score / self.dataset["return_mean"]
 
 
-def evaluation_iterations(iterations: int, eval_every: int) -> list[int]:
-    """Where a run of the protocol evaluates: every eval_every iterations, and at its last iteration."""
-    return list(range(eval_every, iterations + 1, eval_every)) + ([iterations] if iterations % eval_every else [])
-
-
-def read_metrics(path: str, iterations: int, eval_every: int) -> list[tuple[int, float, float, float]]:
-    """The evaluations (iteration, return mean, return std, normalised score) of a metrics.csv, after checking
-    that every row is whole, the iterations strictly increase and the evaluations fall where the protocol puts
-    them (a prefix of evaluation_iterations). Raises ValueError naming the file and the row."""
-    with open(path, newline="") as f:
-        text = f.read()
-    if text and not text.endswith("\n"):
-        raise ValueError(f"{path}: cut mid-line (row {text.count(chr(10))} has no line end)")
-    rows = list(csv.reader(text.splitlines()))
-    needed = ("iteration", "eval_return_mean", "eval_return_std", "normalized_score")
-    if not rows or any(name not in rows[0] for name in needed):
-        raise ValueError(f"{path}: the header lacks one of {needed}")
-    header, expected, evaluations, previous = rows[0], evaluation_iterations(iterations, eval_every), [], 0
-    column = {name: header.index(name) for name in needed}
-    for number, row in enumerate(rows[1:], 1):
-        if len(row) != len(header):
-            raise ValueError(f"{path}: row {number} has {len(row)} fields, the header {len(header)}")
-        try:
-            iteration = int(row[column["iteration"]])
-            values = [float(row[column[name]]) if row[column[name]] else None for name in needed[1:]]
-        except ValueError as error:
-            raise ValueError(f"{path}: row {number} is not numbers ({error})") from None
-        if iteration <= previous:
-            raise ValueError(f"{path}: row {number} is at iteration {iteration}, not after the previous row's {previous}")
-        previous = iteration
-        if all(v is None for v in values):
-            continue
-        if any(v is None for v in values):
-            raise ValueError(f"{path}: row {number} (iteration {iteration}) has only some of the evaluation columns")
-        if len(evaluations) >= len(expected) or iteration != expected[len(evaluations)]:
-            where = f"{expected[len(evaluations)]}" if len(evaluations) < len(expected) else "no further iteration"
-            raise ValueError(f"{path}: row {number} evaluates at iteration {iteration}, where the protocol "
-                             f"(--iterations {iterations}, --eval-every {eval_every}) evaluates at {where}")
-        evaluations.append((iteration, *values))
-    return evaluations
-
-
 def read_run(folder: str) -> Run:
-    """A run's record: run.json (what ran, with what), metrics.csv (checked), messages.json (a +CODA run's ablations)."""
+    """A run's record: run.json (what ran, with what), metrics.csv (checked), messages.json (a +CODA run's
+    ablations)."""
     path = os.path.join(folder, "run.json")
     try:
         with open(path) as f:
             record = json.load(f)
         args = record["args"]
-        evaluations = read_metrics(os.path.join(folder, "metrics.csv"), int(args["iterations"]), int(args["eval_every"]))
+        evaluations = read_metrics(
+            os.path.join(folder, "metrics.csv"), int(args["iterations"]), int(args["eval_every"])
+        )
     except (OSError, json.JSONDecodeError, KeyError, TypeError) as error:
         raise ValueError(f"{folder}: not a run record ({type(error).__name__}: {error})") from None
     if record.get("script") not in ("b3c_coda.py", "omiga_coda.py"):
@@ -287,33 +209,48 @@ def protocol_rows(table: dict) -> dict:
 def main_table(table: dict, normalised: bool) -> str:
     """Table 1 in the paper's row order, every case; a cell not run yet says so."""
     # the paper's returns come from its own datasets, whose means are not ours: no paper column when normalised
-    header = "| task-dataset | mean / max | " + " | ".join(
-        LABELS[c] if normalised else f"{LABELS[c]} | paper" for c in COLUMNS) + " |\n|---|---|" + \
-        ("---|" if normalised else "---|---|") * len(COLUMNS) + "\n"
+    header = (
+        "| task-dataset | mean / max | "
+        + " | ".join(LABELS[c] if normalised else f"{LABELS[c]} | paper" for c in COLUMNS)
+        + " |\n|---|---|"
+        + ("---|" if normalised else "---|---|") * len(COLUMNS)
+        + "\n"
+    )
     lines = []
     for (task, dataset), columns in protocol_rows(table).items():
-        rollouts = sorted({(round(r.dataset["return_mean"], 1), round(r.dataset["return_max"], 1))
-                           for runs in columns.values() for r in runs})  # several: rollouts on different CPUs
+        rollouts = sorted(
+            {
+                (round(r.dataset["return_mean"], 1), round(r.dataset["return_max"], 1))
+                for runs in columns.values()
+                for r in runs
+            }
+        )  # several: rollouts on different CPUs
         paper = PAPER_TABLE_1.get((task, dataset))
         cells = []
         for i, column in enumerate(COLUMNS):
             runs = columns.get(column, [])
             value = fmt([r.normalised for r in runs], 3) if normalised else fmt([r.score for r in runs])
-            cells += [value or "not run"] + ([] if normalised else [f"{paper[i][0]:.1f} +- {paper[i][1]:.1f}" if paper else ""])
+            cells += [value or "not run"] + (
+                [] if normalised else [f"{paper[i][0]:.1f} +- {paper[i][1]:.1f}" if paper else ""]
+            )
         mean_max = " or ".join(f"{mean:.1f} / {top:.1f}" for mean, top in rollouts) or "-"
         lines.append(f"| {task} {dataset} | {mean_max} | " + " | ".join(cells) + " |")
     return header + "\n".join(lines) + "\n"
 
 
 def group_cases(table: dict, family: str, observability: str) -> list:
-    return [c for c in sorted(table) if c[0] == family and c[3] == "" and
-            ((c[1] in FULLY_OBSERVABLE) == (observability == "full"))]
+    return [
+        c
+        for c in sorted(table)
+        if c[0] == family and c[3] == "" and ((c[1] in FULLY_OBSERVABLE) == (observability == "full"))
+    ]
 
 
 def cases_run(table: dict, family: str, observability: str) -> list:
     """The group's cases where both variants have a complete run."""
-    return [c for c in group_cases(table, family, observability) if table[c].get(family) and
-            table[c].get(f"{family}_coda")]
+    return [
+        c for c in group_cases(table, family, observability) if table[c].get(family) and table[c].get(f"{family}_coda")
+    ]
 
 
 def blocks(table: dict) -> dict:
@@ -331,9 +268,13 @@ def blocks(table: dict) -> dict:
             seeds = [min(len(table[c][family]), len(table[c][f"{family}_coda"])) for c in cases]
             n = max(set(seeds), key=lambda k: (k > 1, k * sum(s >= k for s in seeds), k))
             cases = [c for c, s in zip(cases, seeds) if s >= n]
-            out[(observability, family)] = (cases, {column: np.array([[r.normalised for r in table[c][column][:n]]
-                                                                      for c in cases]).T
-                                                    for column in (family, f"{family}_coda")})
+            out[(observability, family)] = (
+                cases,
+                {
+                    column: np.array([[r.normalised for r in table[c][column][:n]] for c in cases]).T
+                    for column in (family, f"{family}_coda")
+                },
+            )
     return out
 
 
@@ -357,7 +298,9 @@ def rliable_estimates(scores, function, reps: int):
     warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)  # arch, under rliable 1.2
     handlers = logging.root.handlers[:]  # rliable logs through the root logger, which configures it on first use
     np.random.seed(0)  # arch draws some of its resamples from numpy's global generator
-    point, interval = rly.get_interval_estimates({"x": scores}, function, reps=reps, random_state=np.random.RandomState(0))
+    point, interval = rly.get_interval_estimates(
+        {"x": scores}, function, reps=reps, random_state=np.random.RandomState(0)
+    )
     logging.root.handlers = handlers
     return np.ravel(point["x"]), np.asarray(interval["x"]).reshape(2, -1)
 
@@ -369,12 +312,18 @@ def improvements(table: dict, reps: int) -> dict:
 
     out = {}
     for (observability, family), (cases, scores) in blocks(table).items():
-        (p,), ((lo,), (hi,)) = rliable_estimates((scores[f"{family}_coda"], scores[family]),
-                                                 metrics.probability_of_improvement, reps)
-        out[(observability, family)] = {"p": float(p), "lo": float(lo), "hi": float(hi), "cases": len(cases),
-                                        "seeds": scores[family].shape[0],
-                                        "run": len(cases_run(table, family, observability)),
-                                        "pairs": pairs_won(table, family, observability)}
+        (p,), ((lo,), (hi,)) = rliable_estimates(
+            (scores[f"{family}_coda"], scores[family]), metrics.probability_of_improvement, reps
+        )
+        out[(observability, family)] = {
+            "p": float(p),
+            "lo": float(lo),
+            "hi": float(hi),
+            "cases": len(cases),
+            "seeds": scores[family].shape[0],
+            "run": len(cases_run(table, family, observability)),
+            "pairs": pairs_won(table, family, observability),
+        }
     return out
 
 
@@ -395,19 +344,30 @@ def aggregates(table: dict, reps: int, improvement: dict) -> str:
     groups = blocks(table)
     if not groups:
         return "No case has complete runs of both variants yet.\n"
-    aggregate = lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])  # noqa: E731
+
+    def aggregate(x):
+        return np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])
+
     lines = ["| observability | algorithm | cases x seeds | IQM [95 % CI] | mean [95 % CI] |", "|---|---|---|---|---|"]
     for (observability, family), (cases, scores) in groups.items():
         for column, matrix in scores.items():
             (iqm, mean), ((iqm_lo, mean_lo), (iqm_hi, mean_hi)) = rliable_estimates(matrix, aggregate, reps)
             seeds = matrix.shape[0]
-            lines.append(f"| {observability} | {LABELS[column]} | {block_size(improvement[(observability, family)])} | "
-                         f"{iqm:.3f} {interval(iqm_lo, iqm_hi, seeds)} | {mean:.3f} {interval(mean_lo, mean_hi, seeds)} |")
-    lines += ["", "| observability | probability of improvement P(X+CODA > X) [95 % CI] | cases x seeds | "
-                  "same-seed pairs won by X+CODA |", "|---|---|---|---|"]
+            lines.append(
+                f"| {observability} | {LABELS[column]} | {block_size(improvement[(observability, family)])} | "
+                f"{iqm:.3f} {interval(iqm_lo, iqm_hi, seeds)} | {mean:.3f} {interval(mean_lo, mean_hi, seeds)} |"
+            )
+    lines += [
+        "",
+        "| observability | probability of improvement P(X+CODA > X) [95 % CI] | cases x seeds | "
+        "same-seed pairs won by X+CODA |",
+        "|---|---|---|---|",
+    ]
     for (observability, family), e in improvement.items():
-        lines.append(f"| {observability}, X = {LABELS[family]} | {e['p']:.3f} {interval(e['lo'], e['hi'], e['seeds'])} | "
-                     f"{block_size(e)} | {e['pairs'][0]} of {e['pairs'][1]} |")
+        lines.append(
+            f"| {observability}, X = {LABELS[family]} | {e['p']:.3f} {interval(e['lo'], e['hi'], e['seeds'])} | "
+            f"{block_size(e)} | {e['pairs'][0]} of {e['pairs'][1]} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -423,36 +383,48 @@ def same_rollout(a: Run, b: Run) -> bool:
 def message_table(runs: list[Run], table: dict) -> str:
     """Every +CODA run's final actor under the message ablations, beside the same case's run without
     communication (same seed, trained on the same rollout of the dataset)."""
-    rows = sorted((r for r in runs if r.complete and r.messages and r.column.endswith("_coda")),
-                  key=lambda r: (r.column, row_key(r.args["task"], r.args["dataset"]), r.setting, r.seed))
+    rows = sorted(
+        (r for r in runs if r.complete and r.messages and r.column.endswith("_coda")),
+        key=lambda r: (r.column, row_key(r.args["task"], r.args["dataset"]), r.setting, r.seed),
+    )
     if not rows:
         return "No +CODA run has its message evaluation yet.\n"
-    lines = ["| run | observability | X, same seed | " + " | ".join(ABLATIONS) + " |",
-             "|---|---|---|" + "---|" * len(ABLATIONS)]
+    lines = [
+        "| run | observability | X, same seed | " + " | ".join(ABLATIONS) + " |",
+        "|---|---|---|" + "---|" * len(ABLATIONS),
+    ]
     for r in rows:
         family = r.column.split("_")[0]
         base = [b.score for b in table[r.case].get(family, []) if b.seed == r.seed and same_rollout(b, r)]
         observability = "full" if r.args["task"] in FULLY_OBSERVABLE else "partial"
         cells = [f"{r.messages[m][0]:.1f}" if m in r.messages else "-" for m in ABLATIONS]
-        lines.append(f"| {r.name} | {observability} | {f'{base[0]:.1f}' if base else '-'} | " + " | ".join(cells) + " |")
+        lines.append(
+            f"| {r.name} | {observability} | {f'{base[0]:.1f}' if base else '-'} | " + " | ".join(cells) + " |"
+        )
     return "\n".join(lines) + "\n"
 
 
 def rerun_table(runs: list[Run], reruns: list[Run]) -> str:
     """Each finished rerun's score beside the committed run of the same setting and seed."""
     committed = {(r.column, r.case, r.seed): r for r in runs if r.complete}
-    lines = [f"| {r.name} | {committed[key].score:.1f} | {r.score:.1f} | {committed[key].dataset['return_mean']:.1f} / "
-             f"{r.dataset['return_mean']:.1f} |" for r in reruns
-             if r.complete and (key := (r.column, r.case, r.seed)) in committed]
+    lines = [
+        f"| {r.name} | {committed[key].score:.1f} | {r.score:.1f} | {committed[key].dataset['return_mean']:.1f} / "
+        f"{r.dataset['return_mean']:.1f} |"
+        for r in reruns
+        if r.complete and (key := (r.column, r.case, r.seed)) in committed
+    ]
     if not lines:
         return ""
-    return ("\nThe runs named `__rerun` (`python sweep.py --suite reruns`) train a committed +CODA run's setting and "
-            "seed again, with the current code, to keep the final actor that runs recorded before the ablations did "
-            "not keep; they are not pooled into Table 1. Their scores beside the committed runs' (each run.json names "
-            "the commit of the code it ran), and the mean return of the dataset each saw (another where a CPU with "
-            "other kernels rolled it out):\n\n"
-            "| rerun | committed score | rerun score | dataset mean, committed / rerun |\n|---|---|---|---|\n" +
-            "\n".join(lines) + "\n")
+    return (
+        "\nThe runs named `__rerun` (`python sweep.py --suite reruns`) train a committed +CODA run's setting and "
+        "seed again, with the current code, to keep the final actor that runs recorded before the ablations did "
+        "not keep; they are not pooled into Table 1. Their scores beside the committed runs' (each run.json names "
+        "the commit of the code it ran), and the mean return of the dataset each saw (another where a CPU with "
+        "other kernels rolled it out):\n\n"
+        "| rerun | committed score | rerun score | dataset mean, committed / rerun |\n|---|---|---|---|\n"
+        + "\n".join(lines)
+        + "\n"
+    )
 
 
 def alpha_sweep(runs: list[Run]) -> tuple[dict, dict]:
@@ -463,24 +435,30 @@ def alpha_sweep(runs: list[Run]) -> tuple[dict, dict]:
     for r in runs:
         if r.complete and r.setting.startswith("alpha") and r.column in ("b3c", "b3c_coda"):
             swept[(r.args["task"], r.args["dataset"], r.column)].add(r.seed)
-    sweep, table_2 = defaultdict(lambda: defaultdict(lambda: defaultdict(list))), {}
+    alpha_runs, table_2 = defaultdict(lambda: defaultdict(lambda: defaultdict(list))), {}
     for r in runs:
         task, dataset = r.args["task"], r.args["dataset"]
-        if r.complete and r.seed in swept.get((task, dataset, r.column), ()) and \
-                (r.setting == "" or r.setting.startswith("alpha")):
-            sweep[(task, dataset)][r.column][float(r.in_effect["alpha"])].append(r.score)
+        if (
+            r.complete
+            and r.seed in swept.get((task, dataset, r.column), ())
+            and (r.setting == "" or r.setting.startswith("alpha"))
+        ):
+            alpha_runs[(task, dataset)][r.column][float(r.in_effect["alpha"])].append(r.score)
             if r.in_effect["alpha_source"] == "paper Table 2":
                 table_2[(task, dataset)] = float(r.in_effect["alpha"])
-    return sweep, table_2
+    return alpha_runs, table_2
 
 
-def alpha_table(sweep: dict, table_2: dict) -> str:
+def alpha_table(alpha_runs: dict, table_2: dict) -> str:
     lines = ["| task-dataset | alpha | B3C | B3C+CODA |", "|---|---|---|---|"]
-    for (task, dataset), columns in sorted(sweep.items()):
+    for (task, dataset), columns in sorted(alpha_runs.items()):
         for alpha in sorted({a for alphas in columns.values() for a in alphas}):
             label = f"{alpha:g}" + (" (Table 2)" if alpha == table_2.get((task, dataset)) else "")
-            lines.append(f"| {task} {dataset} | {label} | " + " | ".join(
-                fmt(columns.get(column, {}).get(alpha, [])) for column in ("b3c", "b3c_coda")) + " |")
+            lines.append(
+                f"| {task} {dataset} | {label} | "
+                + " | ".join(fmt(columns.get(column, {}).get(alpha, [])) for column in ("b3c", "b3c_coda"))
+                + " |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -490,22 +468,26 @@ def settings_table(table: dict) -> str:
     cases = sorted(c for c in table if c[3] != "")
     if not cases:
         return "None yet.\n"
-    lines = ["| algorithm | task-dataset | setting | without comm | with comm | dataset mean, without / with |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "| algorithm | task-dataset | setting | without comm | with comm | dataset mean, without / with |",
+        "|---|---|---|---|---|---|",
+    ]
     for family, task, dataset, setting in cases:
         columns = table[(family, task, dataset, setting)]
         without, with_comm = columns.get(family, []), columns.get(family + "_coda", [])
-        means = " / ".join(" or ".join(sorted({f"{r.dataset['return_mean']:.1f}" for r in runs})) or "-"
-                           for runs in (without, with_comm))
-        lines.append(f"| {LABELS[family]} | {task} {dataset} | {setting} | {fmt([r.score for r in without])} | "
-                     f"{fmt([r.score for r in with_comm])} | {means} |")
+        means = " / ".join(
+            " or ".join(sorted({f"{r.dataset['return_mean']:.1f}" for r in runs})) or "-"
+            for runs in (without, with_comm)
+        )
+        lines.append(
+            f"| {LABELS[family]} | {task} {dataset} | {setting} | {fmt([r.score for r in without])} | "
+            f"{fmt([r.score for r in with_comm])} | {means} |"
+        )
     return "\n".join(lines) + "\n"
 
 
 def status(runs: list[Run], reruns: list[Run]) -> str:
     """Runs complete per suite of sweep.py, and which of its cases (every seed, both variants) are complete."""
-    import sweep
-
     complete = {r.name for r in runs + reruns if r.complete}
     lines = ["| suite | runs complete | cases complete | cases to finish |", "|---|---|---|---|"]
     for name in sweep.SUITES:
@@ -515,11 +497,18 @@ def status(runs: list[Run], reruns: list[Run]) -> str:
         done = [f"{a} {t} {d}" for (a, t, d), flags in cases.items() if all(flags)]
         to_do = [f"{a} {t} {d} ({sum(flags)}/{len(flags)})" for (a, t, d), flags in cases.items() if not all(flags)]
         runs_done = sum(map(sum, cases.values()))
-        lines.append(f"| {name} | {runs_done}/{sum(map(len, cases.values()))} | {', '.join(done) or '-'} | "
-                     f"{', '.join(to_do) or '-'} |")
-    partial = [f"{r.name} ({r.evaluations[-1][0] if r.evaluations else 0:,} iterations)" for r in runs + reruns
-               if not r.complete]
-    text = f"{len(complete)} runs complete in all (reruns included). Suites of `sweep.py`:\n\n" + "\n".join(lines) + "\n"
+        lines.append(
+            f"| {name} | {runs_done}/{sum(map(len, cases.values()))} | {', '.join(done) or '-'} | "
+            f"{', '.join(to_do) or '-'} |"
+        )
+    partial = [
+        f"{r.name} ({r.evaluations[-1][0] if r.evaluations else 0:,} iterations)"
+        for r in runs + reruns
+        if not r.complete
+    ]
+    text = (
+        f"{len(complete)} runs complete in all (reruns included). Suites of `sweep.py`:\n\n" + "\n".join(lines) + "\n"
+    )
     return text + (f"\nUnfinished: {', '.join(partial)}.\n" if partial else "")
 
 
@@ -543,18 +532,22 @@ def learning_curves(table: dict, figures: str, plt, family: str = "", name: str 
     """Every case's evaluations (of one algorithm family if given): mean over seeds, band from lowest to highest."""
     cases = sorted((c for c in table if c[0] == family or not family), key=lambda c: (c[0], row_key(c[1], c[2]), c[3]))
     cols = 3
-    fig, axes = plt.subplots((len(cases) + cols - 1) // cols, cols, figsize=(4.2 * cols, 3 * ((len(cases) + cols - 1) // cols)),
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        (len(cases) + cols - 1) // cols,
+        cols,
+        figsize=(4.2 * cols, 3 * ((len(cases) + cols - 1) // cols)),
+        squeeze=False,
+    )
     for ax, case in zip(axes.flat, cases):
         for column, runs in sorted(table[case].items()):
             x = np.array([e[0] for e in runs[0].evaluations])
             y = np.array([[e[1] for e in r.evaluations] for r in runs if len(r.evaluations) == len(x)])
-            line, = ax.plot(x, y.mean(0), label=f"{LABELS[column]} ({len(y)})")
+            (line,) = ax.plot(x, y.mean(0), label=f"{LABELS[column]} ({len(y)})")
             ax.fill_between(x, y.min(0), y.max(0), alpha=0.2, color=line.get_color())
         ax.axhline(dataset_mean_of(sum(table[case].values(), []), "return_mean"), color="k", ls=":", lw=1)
         ax.set_title(" ".join(filter(None, (LABELS[case[0]], *case[1:]))), fontsize=9)
         ax.legend(fontsize=7)
-    for ax in axes.flat[len(cases):]:
+    for ax in axes.flat[len(cases) :]:
         ax.axis("off")
     fig.supxlabel("iteration")
     fig.supylabel("evaluation return")
@@ -570,10 +563,18 @@ def figure_4(table: dict, figures: str, plt) -> str:
         for column in COLUMNS:
             scores = [np.mean([r.normalised for r in table[c][column]]) for c in cases if table[c].get(column)]
             means.append(np.mean(scores) if scores else 0.0)
-            ratios += [dataset_mean_of(table[c][column], "return_max") /
-                       dataset_mean_of(table[c][column], "return_mean") for c in cases if table[c].get(column)]
-        ax.bar([LABELS[c] for c in COLUMNS], means, color=["tab:blue", "tab:red", "tab:blue", "tab:red"],
-               alpha=0.8, hatch=["", "", "//", "//"])
+            ratios += [
+                dataset_mean_of(table[c][column], "return_max") / dataset_mean_of(table[c][column], "return_mean")
+                for c in cases
+                if table[c].get(column)
+            ]
+        ax.bar(
+            [LABELS[c] for c in COLUMNS],
+            means,
+            color=["tab:blue", "tab:red", "tab:blue", "tab:red"],
+            alpha=0.8,
+            hatch=["", "", "//", "//"],
+        )
         ax.axhline(1.0, color="k", ls=":", label="dataset mean")
         if ratios:
             ax.axhline(float(np.mean(ratios)), color="g", ls=":", label="dataset max")
@@ -590,12 +591,21 @@ def cv_and_gain(table: dict) -> list[tuple[float, float, str, int]]:
     observable MuJoCo case (Fig. 5)."""
     points = []
     for (family, task, dataset, setting), columns in sorted(table.items()):
-        if family == "b3c" and setting == "" and task not in FULLY_OBSERVABLE and task.startswith(("hc", "sw")) \
-                and columns.get("b3c") and columns.get("b3c_coda"):
-            gain = np.mean([r.normalised for r in columns["b3c_coda"]]) - np.mean([r.normalised for r in columns["b3c"]])
+        if (
+            family == "b3c"
+            and setting == ""
+            and task not in FULLY_OBSERVABLE
+            and task.startswith(("hc", "sw"))
+            and columns.get("b3c")
+            and columns.get("b3c_coda")
+        ):
+            gain = np.mean([r.normalised for r in columns["b3c_coda"]]) - np.mean(
+                [r.normalised for r in columns["b3c"]]
+            )
             seeds = min(len(columns["b3c"]), len(columns["b3c_coda"]))
-            points.append((dataset_mean_of(columns["b3c"] + columns["b3c_coda"], "cv"), float(gain), f"{task} {dataset}",
-                           seeds))
+            points.append(
+                (dataset_mean_of(columns["b3c"] + columns["b3c_coda"], "cv"), float(gain), f"{task} {dataset}", seeds)
+            )
     return points
 
 
@@ -615,8 +625,14 @@ def rank_correlation(points: list, reps: int) -> dict | None:
             resampled.append(spearmanr(cvs[pick], gains[pick])[0])
     lo, hi = np.percentile(resampled, [2.5, 97.5])
     seeds = [p[3] for p in points]
-    return {"rho": float(spearmanr(cvs, gains)[0]), "lo": float(lo), "hi": float(hi), "cases": len(points),
-            "seed_counts": sorted(set(seeds)), "few_seeds": sum(n < 3 for n in seeds)}
+    return {
+        "rho": float(spearmanr(cvs, gains)[0]),
+        "lo": float(lo),
+        "hi": float(hi),
+        "cases": len(points),
+        "seed_counts": sorted(set(seeds)),
+        "few_seeds": sum(n < 3 for n in seeds),
+    }
 
 
 def figure_5(points: list, correlation: dict | None, figures: str, plt) -> tuple[str, str]:
@@ -628,12 +644,16 @@ def figure_5(points: list, correlation: dict | None, figures: str, plt) -> tuple
     ax.set(xlabel="coefficient of variation of the dataset's returns", ylabel="normalised gain, B3C+CODA - B3C")
     fig.tight_layout()
     if correlation is None:
-        text = (f"{len(points)} partially observable MuJoCo datasets have both variants so far; a rank correlation "
-                f"needs 3 with CVs and gains that are not all equal.")
+        text = (
+            f"{len(points)} partially observable MuJoCo datasets have both variants so far; a rank correlation "
+            f"needs 3 with CVs and gains that are not all equal."
+        )
     else:
-        text = (f"Spearman rank correlation over {correlation['cases']} of the paper's 18 datasets: "
-                f"{correlation['rho']:.2f} [95 % bootstrap interval over the datasets {correlation['lo']:.2f}, "
-                f"{correlation['hi']:.2f}].")
+        text = (
+            f"Spearman rank correlation over {correlation['cases']} of the paper's 18 datasets: "
+            f"{correlation['rho']:.2f} [95 % bootstrap interval over the datasets {correlation['lo']:.2f}, "
+            f"{correlation['hi']:.2f}]."
+        )
     return save(fig, "figure5_gain_against_cv.png", figures), text
 
 
@@ -645,8 +665,12 @@ def colour(column: str) -> str:
 def long_runs_section(table: dict, runs: list[Run], reruns: list[Run], figures: str, plt) -> str:
     """Each run of 1e6 iterations, finished (solid) or parked (dashed), a rerun paler, beside the same case's 1e5
     runs (dotted, mean over seeds), and the CPU whose rollout of the dataset each trained on."""
-    long_runs = [(r, rerun) for rerun, group in ((False, runs), (True, reruns)) for r in group
-                 if "iterations" in r.case[3] and r.evaluations]
+    long_runs = [
+        (r, rerun)
+        for rerun, group in ((False, runs), (True, reruns))
+        for r in group
+        if "iterations" in r.case[3] and r.evaluations
+    ]
     finished, unfinished = any(r.complete for r, _ in long_runs), any(not r.complete for r, _ in long_runs)
     paragraphs = [] if finished else ["No 1e6 run has finished yet (`python sweep.py --suite headline-1e6`)."]
     if not long_runs:
@@ -661,40 +685,59 @@ def long_runs_section(table: dict, runs: list[Run], reruns: list[Run], figures: 
         for run, rerun in (pair for pair in long_runs if pair[0].case == case):
             x, y = zip(*((e[0], e[1]) for e in run.evaluations))
             status = "1e6 iterations" if run.complete else f"unfinished (at {x[-1]:,})"
-            ax.plot(x, y, "-" if run.complete else "--", color=colour(run.column), alpha=0.5 if rerun else 1.0,
-                    label=f"{LABELS[run.column]}{' rerun' if rerun else ''}, {status}, data mean "
-                          f"{run.dataset['return_mean']:.1f}")
+            ax.plot(
+                x,
+                y,
+                "-" if run.complete else "--",
+                color=colour(run.column),
+                alpha=0.5 if rerun else 1.0,
+                label=f"{LABELS[run.column]}{' rerun' if rerun else ''}, {status}, data mean "
+                f"{run.dataset['return_mean']:.1f}",
+            )
         ax.set(title=" ".join((LABELS[case[0]], case[1], case[2])), xlabel="iteration", ylabel="evaluation return")
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=2)  # below the axes, off the curves
     fig.tight_layout()
-    styles = ["solid: 1e6 iterations, evaluated every 5e4"] * finished + \
-        ["dashed: a parked 1e6 run's evaluations so far"] * unfinished + ["dotted: the same case at 1e5"]
-    rows = [f"| {r.name} | {r.record['starts'][-1]['cpu']} | {r.dataset['return_mean']:.1f} / "
-            f"{r.dataset['return_max']:.1f} | " + (f"{r.score:.1f}" if r.complete else
-                                                   f"unfinished: {r.evaluations[-1][1]:.1f} at {r.evaluations[-1][0]:,}")
-            + " |" for r, _ in sorted(long_runs, key=lambda pair: (pair[0].case, pair[1], pair[0].column))]
-    paragraphs += [f"{'; '.join(styles).capitalize()}; a paler line is a rerun.",
-                   f"![1e6 runs]({save(fig, 'long_runs.png', figures)})",
-                   "The CPU each ran on rolled out the dataset it trained on (an Intel Xeon's rollout differs from "
-                   "an AMD EPYC's, [docs/datasets.md](docs/datasets.md)), so only runs with the same dataset mean "
-                   "compare as a pair:",
-                   "| 1e6 run | CPU | dataset mean / max | score (mean of the last three evaluations) |\n"
-                   "|---|---|---|---|\n" + "\n".join(rows)]
+    styles = (
+        ["solid: 1e6 iterations, evaluated every 5e4"] * finished
+        + ["dashed: a parked 1e6 run's evaluations so far"] * unfinished
+        + ["dotted: the same case at 1e5"]
+    )
+    rows = [
+        f"| {r.name} | {r.record['starts'][-1]['cpu']} | {r.dataset['return_mean']:.1f} / "
+        f"{r.dataset['return_max']:.1f} | "
+        + (f"{r.score:.1f}" if r.complete else f"unfinished: {r.evaluations[-1][1]:.1f} at {r.evaluations[-1][0]:,}")
+        + " |"
+        for r, _ in sorted(long_runs, key=lambda pair: (pair[0].case, pair[1], pair[0].column))
+    ]
+    paragraphs += [
+        f"{'; '.join(styles).capitalize()}; a paler line is a rerun.",
+        f"![1e6 runs]({save(fig, 'long_runs.png', figures)})",
+        "The CPU each ran on rolled out the dataset it trained on (an Intel Xeon's rollout differs from "
+        "an AMD EPYC's, [docs/datasets.md](docs/datasets.md)), so only runs with the same dataset mean "
+        "compare as a pair:",
+        "| 1e6 run | CPU | dataset mean / max | score (mean of the last three evaluations) |\n"
+        "|---|---|---|---|\n" + "\n".join(rows),
+    ]
     return "\n\n".join(paragraphs) + "\n"
 
 
 def parked_text(parked: list[Run]) -> str:
     """The evaluations so far of each parked run (not scores: a run is scored at its end)."""
-    lines = [f"- {r.name}: " + ", ".join(f"{e[1]:.1f} at {e[0]:,}" for e in r.evaluations) for r in parked
-             if r.evaluations]
+    lines = [
+        f"- {r.name}: " + ", ".join(f"{e[1]:.1f} at {e[0]:,}" for e in r.evaluations) for r in parked if r.evaluations
+    ]
     if not lines:
         return ""
-    return "\nParked (`sweep.py --park`), to be resumed; evaluation returns so far, at iteration:\n\n" + "\n".join(lines) + "\n"
+    return (
+        "\nParked (`sweep.py --park`), to be resumed; evaluation returns so far, at iteration:\n\n"
+        + "\n".join(lines)
+        + "\n"
+    )
 
 
-def figure_3(sweep: dict, figures: str, plt) -> str:
-    fig, axes = plt.subplots(1, len(sweep), figsize=(4.5 * len(sweep), 3.2), squeeze=False)
-    for ax, ((task, dataset), columns) in zip(axes.flat, sorted(sweep.items())):
+def figure_3(alpha_runs: dict, figures: str, plt) -> str:
+    fig, axes = plt.subplots(1, len(alpha_runs), figsize=(4.5 * len(alpha_runs), 3.2), squeeze=False)
+    for ax, ((task, dataset), columns) in zip(axes.flat, sorted(alpha_runs.items())):
         for column, alphas in columns.items():
             xs = sorted(alphas)
             ax.plot(xs, [np.mean(alphas[x]) for x in xs], marker="o", label=LABELS[column])
@@ -706,8 +749,10 @@ def figure_3(sweep: dict, figures: str, plt) -> str:
 
 
 # what a verdict calls an interval above, below and around the value of no effect, by what the interval measures
-VERDICT_WORDS = {"gain": ("a clear gain", "a clear loss", "no clear effect"),
-                 "correlation": ("a clear positive correlation", "a clear negative correlation", "no clear correlation")}
+VERDICT_WORDS = {
+    "gain": ("a clear gain", "a clear loss", "no clear effect"),
+    "correlation": ("a clear positive correlation", "a clear negative correlation", "no clear correlation"),
+}
 
 
 def fewer_seeds(few: int, of: int) -> str:
@@ -715,8 +760,16 @@ def fewer_seeds(few: int, of: int) -> str:
     return f"open: {few} of the {of} cases have fewer than the paper's three seeds"
 
 
-def interval_verdict(estimate: dict | None, null: float, cases: int, of: int, gain_expected: bool,
-                     in_interval: int | None = None, effect: str = "gain", few_seeds: int = 0) -> str:
+def interval_verdict(
+    estimate: dict | None,
+    null: float,
+    cases: int,
+    of: int,
+    gain_expected: bool,
+    in_interval: int | None = None,
+    effect: str = "gain",
+    few_seeds: int = 0,
+) -> str:
     """The verdict on a claim that rests on an interval: whether it excludes the value of no effect. It stays open
     until the interval covers all `of` cases (`in_interval` of the `cases` run, where that is fewer) and none of
     them has fewer than the paper's three seeds (`few_seeds` do). `effect` (a key of VERDICT_WORDS) names what
@@ -735,19 +788,31 @@ def interval_verdict(estimate: dict | None, null: float, cases: int, of: int, ga
     return f"{fewer_seeds(few_seeds, of)}; so far {verdict}" if few_seeds else verdict
 
 
-def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlation: dict | None) -> str:
+def claims(table: dict, improvement: dict, alpha_runs: dict, table_2: dict, correlation: dict | None) -> str:
     """The paper's claims, one row each: our evidence, how much of it there is, and a verdict by the rule the
     row states."""
     rows = protocol_rows(table)
     four = [(key, columns) for key, columns in rows.items() if all(columns.get(c) for c in COLUMNS)]
-    best = sum(max(np.mean([r.score for r in columns[c]]) for c in ("omiga_coda", "b3c_coda")) >
-               max(np.mean([r.score for r in columns[c]]) for c in ("omiga", "b3c")) for _, columns in four)
+    best = sum(
+        max(np.mean([r.score for r in columns[c]]) for c in ("omiga_coda", "b3c_coda"))
+        > max(np.mean([r.score for r in columns[c]]) for c in ("omiga", "b3c"))
+        for _, columns in four
+    )
     few_seeds_1 = sum(min(len(columns[c]) for c in COLUMNS) < 3 for _, columns in four)
-    verdict_1 = (f"open: {len(four)} of 33 cases have all four variants" if len(four) < 33 else
-                 fewer_seeds(few_seeds_1, 33) if few_seeds_1 else
-                 "reproduced" if best >= 31 else f"not reproduced ({best} of 33)")
-    full = [(key, columns) for key, columns in rows.items() if key[0] in FULLY_OBSERVABLE and
-            columns.get("omiga") and columns.get("omiga_coda")]
+    verdict_1 = (
+        f"open: {len(four)} of 33 cases have all four variants"
+        if len(four) < 33
+        else fewer_seeds(few_seeds_1, 33)
+        if few_seeds_1
+        else "reproduced"
+        if best >= 31
+        else f"not reproduced ({best} of 33)"
+    )
+    full = [
+        (key, columns)
+        for key, columns in rows.items()
+        if key[0] in FULLY_OBSERVABLE and columns.get("omiga") and columns.get("omiga_coda")
+    ]
     gains = [np.mean([r.score for r in c["omiga_coda"]]) - np.mean([r.score for r in c["omiga"]]) for _, c in full]
     ahead, behind = sum(g > 0 for g in gains), sum(g < 0 for g in gains)
     # the paper's Table 1 read by the same rule (its text's 6 and 2 do not follow from its table's signs)
@@ -756,61 +821,104 @@ def claims(table: dict, improvement: dict, sweep: dict, table_2: dict, correlati
     same_sign = sum((g > 0) == (p > 0) for g, p in zip(gains, paper_gains))
     case_seeds = [min(len(c["omiga"]), len(c["omiga_coda"])) for _, c in full]
     seeds_2, few_seeds_2 = sorted(set(case_seeds)), sum(n < 3 for n in case_seeds)
-    verdict_2 = (f"open: {len(full)} of 12 cases run" if len(full) < 12 else
-                 fewer_seeds(few_seeds_2, 12) if few_seeds_2 else
-                 "reproduced" if ahead >= 6 and behind <= 2 else "not reproduced")
+    verdict_2 = (
+        f"open: {len(full)} of 12 cases run"
+        if len(full) < 12
+        else fewer_seeds(few_seeds_2, 12)
+        if few_seeds_2
+        else "reproduced"
+        if ahead >= 6 and behind <= 2
+        else "not reproduced"
+    )
 
     def improvement_row(claim, key, of, gain_expected):
         e = improvement.get(key)
-        evidence = (f"P(X+CODA > X) = {e['p']:.3f} {interval(e['lo'], e['hi'], e['seeds'])}; X+CODA wins {e['pairs'][0]} of "
-                    f"{e['pairs'][1]} same-seed pairs" if e else "-")
+        evidence = (
+            f"P(X+CODA > X) = {e['p']:.3f} {interval(e['lo'], e['hi'], e['seeds'])}; X+CODA wins {e['pairs'][0]} of "
+            f"{e['pairs'][1]} same-seed pairs"
+            if e
+            else "-"
+        )
         size = block_size(e) if e else "0"
         verdict = interval_verdict(e, 0.5, e["run"] if e else 0, of, gain_expected, e["cases"] if e else None)
         return f"| {claim} | {evidence} | {size} | {verdict} |"
 
     alpha_lines = []
-    for (task, dataset), columns in sorted(sweep.items()):
+    for (task, dataset), columns in sorted(alpha_runs.items()):
         b3c, coda = columns.get("b3c", {}), columns.get("b3c_coda", {})
         if 8.0 in b3c and 4.0 in b3c and coda:
             best_alpha = max(coda, key=lambda a: np.mean(coda[a]))
-            alpha_lines.append(f"{task} {dataset}: B3C {np.mean(b3c[4.0]):.1f} at alpha 4, {np.mean(b3c[8.0]):.1f} at 8; "
-                               f"B3C+CODA best at alpha {best_alpha:g}")
-    seeds_alpha = sorted({len(v) for columns in sweep.values() for alphas in columns.values() for v in alphas.values()})
-    correlation_evidence = (f"Spearman rho = {correlation['rho']:.2f} [{correlation['lo']:.2f}, {correlation['hi']:.2f}]"
-                            if correlation else "-")
-    correlation_size = f"{correlation['cases']} x {'/'.join(map(str, correlation['seed_counts']))}" if correlation else "0"
-    correlation_verdict = interval_verdict(correlation, 0.0, correlation["cases"] if correlation else 0, 18, True,
-                                           effect="correlation", few_seeds=correlation["few_seeds"] if correlation else 0)
+            alpha_lines.append(
+                f"{task} {dataset}: B3C {np.mean(b3c[4.0]):.1f} at alpha 4, {np.mean(b3c[8.0]):.1f} at 8; "
+                f"B3C+CODA best at alpha {best_alpha:g}"
+            )
+    seeds_alpha = sorted(
+        {len(v) for columns in alpha_runs.values() for alphas in columns.values() for v in alphas.values()}
+    )
+    correlation_evidence = (
+        f"Spearman rho = {correlation['rho']:.2f} [{correlation['lo']:.2f}, {correlation['hi']:.2f}]"
+        if correlation
+        else "-"
+    )
+    correlation_size = (
+        f"{correlation['cases']} x {'/'.join(map(str, correlation['seed_counts']))}" if correlation else "0"
+    )
+    correlation_verdict = interval_verdict(
+        correlation,
+        0.0,
+        correlation["cases"] if correlation else 0,
+        18,
+        True,
+        effect="correlation",
+        few_seeds=correlation["few_seeds"] if correlation else 0,
+    )
     lines = [
-        "| the paper's claim | our evidence | cases x seeds | verdict |", "|---|---|---|---|",
-        f"| B3C+CODA or OMIGA+CODA beats both baselines in 31 of the 33 cases (Sec. 4.2, Table 1) | the better CODA variant "
+        "| the paper's claim | our evidence | cases x seeds | verdict |",
+        "|---|---|---|---|",
+        f"| B3C+CODA or OMIGA+CODA beats both baselines in 31 of the 33 cases (Sec. 4.2, Table 1) | "
+        f"the better CODA variant "
         f"beats the better baseline (mean over seeds) in {best} of the {len(four)} cases with all four | "
         f"{len(four)} of 33 | {verdict_1} |",
         f"| OMIGA+CODA improves on OMIGA in 6 of the 12 fully observable cases and falls behind in 2 (Sec. 4.2) | "
-        f"ahead in {ahead}, behind in {behind} of {len(full)} cases (mean over seeds); the paper's Table 1 read the same "
+        f"ahead in {ahead}, behind in {behind} of {len(full)} cases (mean over seeds); "
+        f"the paper's Table 1 read the same "
         f"way: ahead in {paper_ahead}, behind in {paper_behind}; the sign of the gain agrees with the paper's in "
         f"{same_sign} of the {len(full)} | {len(full)} x "
         f"{'/'.join(map(str, seeds_2)) or 0} | {verdict_2} |",
-        improvement_row("Under partial observability communication improves B3C (Sec. 4.2, 4.3.1, Fig. 4)", ("partial", "b3c"), 21,
-                        True),
-        improvement_row("With full observability B3C gains little from communication (Sec. 4.2, 4.3.1)", ("full", "b3c"), 12,
-                        False),
-        improvement_row("Under partial observability OMIGA gains little from communication (Sec. 4.2)",
-                        ("partial", "omiga"), 21, False),
+        improvement_row(
+            "Under partial observability communication improves B3C (Sec. 4.2, 4.3.1, Fig. 4)",
+            ("partial", "b3c"),
+            21,
+            True,
+        ),
+        improvement_row(
+            "With full observability B3C gains little from communication (Sec. 4.2, 4.3.1)", ("full", "b3c"), 12, False
+        ),
+        improvement_row(
+            "Under partial observability OMIGA gains little from communication (Sec. 4.2)",
+            ("partial", "omiga"),
+            21,
+            False,
+        ),
         f"| B3C falls at a high alpha while B3C+CODA stays robust, best at alpha 8 (Sec. 4.3.2, Fig. 3) | "
-        f"{'; '.join(alpha_lines) or '-'} | {len(sweep)} x {'/'.join(map(str, seeds_alpha)) or 0} | "
+        f"{'; '.join(alpha_lines) or '-'} | {len(alpha_runs)} x {'/'.join(map(str, seeds_alpha)) or 0} | "
         f"open: one seed per alpha, no seed-level claim (compare the gaps with the three-seed cases' spread) |",
-        f"| The communication gain grows with the CV of the dataset's returns (Sec. 4.3.3, Fig. 5) | {correlation_evidence} | "
+        f"| The communication gain grows with the CV of the dataset's returns (Sec. 4.3.3, Fig. 5) | "
+        f"{correlation_evidence} | "
         f"{correlation_size} (of the paper's 18 datasets) | "
         f"{correlation_verdict} |",
     ]
-    rule = ("Verdicts: an interval claim is reproduced when the 95 % interval excludes the value of no effect (0.5 "
-            "for a probability of improvement, 0 for a correlation) on the side the paper finds, or includes it "
-            "where the paper finds no gain; a count claim is judged by its count. Until every case of a claim has run "
-            "with the paper's three seeds its verdict is open, with what the cases so far show.")
-    suites = ("The suites of `sweep.py` that bring the claims their missing runs: `omiga-full-seeds` the OMIGA count; "
-              "`b3c-partial-seeds` B3C under partial observability and Fig. 5; `b3c-full` B3C under full observability; "
-              "`omiga-partial` OMIGA under partial observability; all of these and `predator-prey` the 31-of-33 claim.")
+    rule = (
+        "Verdicts: an interval claim is reproduced when the 95 % interval excludes the value of no effect (0.5 "
+        "for a probability of improvement, 0 for a correlation) on the side the paper finds, or includes it "
+        "where the paper finds no gain; a count claim is judged by its count. Until every case of a claim has run "
+        "with the paper's three seeds its verdict is open, with what the cases so far show."
+    )
+    suites = (
+        "The suites of `sweep.py` that bring the claims their missing runs: `omiga-full-seeds` the OMIGA count; "
+        "`b3c-partial-seeds` B3C under partial observability and Fig. 5; `b3c-full` B3C under full observability; "
+        "`omiga-partial` OMIGA under partial observability; all of these and `predator-prey` the 31-of-33 claim."
+    )
     return "\n".join(lines) + "\n\n" + rule + "\n\n" + suites + "\n"
 
 
@@ -831,31 +939,55 @@ def report(root: str = RESULTS, reps: int = 2000) -> str:
     figures = os.path.join(root, "figures")
     os.makedirs(figures, exist_ok=True)
     improvement = improvements(table, reps) if table else {}
-    sweep, table_2 = alpha_sweep(runs)
+    alpha_runs, table_2 = alpha_sweep(runs)
     points = cv_and_gain(table)
     correlation = rank_correlation(points, reps)
-    parts = ["# Results\n\n", "Generated by `python results.py` from `results/`; do not edit by hand. The analysis of "
-             "what agrees with the paper and what does not, case by case, is [results/analysis.md](results/analysis.md)."
-             "\n\n## The paper's claims\n\n", claims(table, improvement, sweep, table_2, correlation), "\n", protocol(),
-             "\n## Status\n\n", status(runs, reruns), parked_text(parked + parked_reruns)]
+    parts = [
+        "# Results\n\n",
+        "Generated by `python results.py` from `results/`; do not edit by hand. The analysis of "
+        "what agrees with the paper and what does not, case by case, is [results/analysis.md](results/analysis.md)."
+        "\n\n## The paper's claims\n\n",
+        claims(table, improvement, alpha_runs, table_2, correlation),
+        "\n",
+        protocol(),
+        "\n## Status\n\n",
+        status(runs, reruns),
+        parked_text(parked + parked_reruns),
+    ]
     if table:
-        parts += ["\n## Table 1: returns\n\n", main_table(table, normalised=False),
-                  "\n## Table 1: normalised scores (score / dataset mean)\n\n", main_table(table, normalised=True),
-                  "\n## Aggregates (rliable)\n\n", aggregates(table, reps, improvement),
-                  "\n## What the messages carry\n\n", MESSAGES_TEXT, message_table(runs + reruns, table),
-                  rerun_table(runs, reruns),
-                  "\n## Other settings\n\n", settings_table(table)]
-        parts += [f"\n## Figures\n\nLearning curves: mean over seeds, band from the lowest to the highest seed, dotted line at "
-                  f"the dataset's mean return.\n\n![learning curves]({learning_curves(table, figures, plt)})\n",
-                  f"\n![normalised scores, as the paper's Fig. 4]({figure_4(table, figures, plt)})\n"]
+        parts += [
+            "\n## Table 1: returns\n\n",
+            main_table(table, normalised=False),
+            "\n## Table 1: normalised scores (score / dataset mean)\n\n",
+            main_table(table, normalised=True),
+            "\n## Aggregates (rliable)\n\n",
+            aggregates(table, reps, improvement),
+            "\n## What the messages carry\n\n",
+            MESSAGES_TEXT,
+            message_table(runs + reruns, table),
+            rerun_table(runs, reruns),
+            "\n## Other settings\n\n",
+            settings_table(table),
+        ]
+        parts += [
+            f"\n## Figures\n\nLearning curves: mean over seeds, band from the lowest to the highest seed, "
+            f"dotted line at "
+            f"the dataset's mean return.\n\n![learning curves]({learning_curves(table, figures, plt)})\n",
+            f"\n![normalised scores, as the paper's Fig. 4]({figure_4(table, figures, plt)})\n",
+        ]
         path, text = figure_5(points, correlation, figures, plt)
         parts += [f"\n![communication gain against CV, as the paper's Fig. 5]({path})\n\n{text}\n"]
-        parts += ["\n## The paper's protocol: 1e6 iterations\n\n",
-                  long_runs_section(table, runs + parked, reruns + parked_reruns, figures, plt)]
-        if sweep:
-            parts += ["\n## Score against alpha (the paper's Fig. 3)\n\nB3C's RL coefficient alpha (Eq. 7; a higher alpha "
-                      "weighs the critic more against behaviour cloning), on the seeds the sweep ran.\n\n",
-                      alpha_table(sweep, table_2), f"\n![score against alpha, as the paper's Fig. 3]({figure_3(sweep, figures, plt)})\n"]
+        parts += [
+            "\n## The paper's protocol: 1e6 iterations\n\n",
+            long_runs_section(table, runs + parked, reruns + parked_reruns, figures, plt),
+        ]
+        if alpha_runs:
+            parts += [
+                "\n## Score against alpha (the paper's Fig. 3)\n\nB3C's RL coefficient alpha (Eq. 7; a higher alpha "
+                "weighs the critic more against behaviour cloning), on the seeds the sweep ran.\n\n",
+                alpha_table(alpha_runs, table_2),
+                f"\n![score against alpha, as the paper's Fig. 3]({figure_3(alpha_runs, figures, plt)})\n",
+            ]
     docs = {}
     for family in ("b3c", "omiga"):
         ran = any(case[0] == family for case in table)
@@ -866,7 +998,7 @@ def report(root: str = RESULTS, reps: int = 2000) -> str:
 
 
 MESSAGES_TEXT = """Each +CODA run's final actor (`results/<run>/actor.pt`) evaluated on its training seed's
-evaluation episodes with what it hears replaced (`--eval-only ... --messages <ablation>`), beside the same
+evaluation episodes with what it hears replaced (`python messages.py <actor> --messages <ablation>`), beside the same
 seed's run without communication on the same rollout of the dataset (`-` where there is none: most reruns
 rolled out their data on another CPU than the committed runs). `others-shuffled`, `others-mean` and
 `self-only` keep every agent's own message c^i and replace only what the other agents send: their messages of
@@ -892,60 +1024,82 @@ def algorithm_results(table: dict, family: str, curves: str) -> str:
     """An algorithm's docs page section: the sweep commands, ours beside the paper per case, the cases where the
     direction of the communication gain differs from the paper's, and its learning curves (the figure at curves,
     a path from the repository's root)."""
-    import sweep
-
     suites = [name for name in sweep.SUITES if any(spec.algorithm == family for spec in sweep.suite(name))]
-    lines = [f"Made with `python sweep.py --suite <suite>` for the suites {', '.join(f'`{n}`' for n in suites)}, then "
-             f"`python results.py`; the protocol (1e5 iterations, a tenth of the paper's 1e6; score = mean return of the "
-             f"last three evaluations; mean +- sample std over seeds, their number in brackets) and every other table "
-             f"are in [RESULTS.md](../RESULTS.md). The paper's values come from its own datasets, 1e6 iterations.", "",
-             f"| task-dataset | dataset mean | {LABELS[family]} | {LABELS[family + '_coda']} | paper: {LABELS[family]} | "
-             f"paper: {LABELS[family + '_coda']} |", "|---|---|---|---|---|---|"]
+    lines = [
+        f"Made with `python sweep.py --suite <suite>` for the suites {', '.join(f'`{n}`' for n in suites)}, then "
+        f"`python results.py`; the protocol (1e5 iterations, a tenth of the paper's 1e6; score = mean return of the "
+        f"last three evaluations; mean +- sample std over seeds, their number in brackets) and every other table "
+        f"are in [RESULTS.md](../RESULTS.md). The paper's values come from its own datasets, 1e6 iterations.",
+        "",
+        f"| task-dataset | dataset mean | {LABELS[family]} | {LABELS[family + '_coda']} | paper: {LABELS[family]} | "
+        f"paper: {LABELS[family + '_coda']} |",
+        "|---|---|---|---|---|---|",
+    ]
     differ = []
     for (task, dataset), columns in protocol_rows(table).items():
         base, coda = columns.get(family, []), columns.get(f"{family}_coda", [])
         if not base and not coda:
             continue
         paper = PAPER_TABLE_1.get((task, dataset))
-        cited = [f"{paper[COLUMNS.index(c)][0]:.1f} +- {paper[COLUMNS.index(c)][1]:.1f}" if paper else "-"
-                 for c in (family, family + "_coda")]
+        cited = [
+            f"{paper[COLUMNS.index(c)][0]:.1f} +- {paper[COLUMNS.index(c)][1]:.1f}" if paper else "-"
+            for c in (family, family + "_coda")
+        ]
         mean = dataset_mean_of(base + coda, "return_mean")
-        lines.append(f"| {task} {dataset} | {mean:.1f} | {fmt([r.score for r in base]) or 'not run'} | "
-                     f"{fmt([r.score for r in coda]) or 'not run'} | {cited[0]} | {cited[1]} |")
+        lines.append(
+            f"| {task} {dataset} | {mean:.1f} | {fmt([r.score for r in base]) or 'not run'} | "
+            f"{fmt([r.score for r in coda]) or 'not run'} | {cited[0]} | {cited[1]} |"
+        )
         if base and coda and paper:
             ours = np.mean([r.score for r in coda]) - np.mean([r.score for r in base])
             theirs = paper[COLUMNS.index(family + "_coda")][0] - paper[COLUMNS.index(family)][0]
             if np.sign(ours) != np.sign(theirs):
-                differ.append(f"{task} {dataset} (ours {ours:+.1f} over {min(len(base), len(coda))} seed(s), "
-                              f"the paper's {theirs:+.1f})")
+                differ.append(
+                    f"{task} {dataset} (ours {ours:+.1f} over {min(len(base), len(coda))} seed(s), "
+                    f"the paper's {theirs:+.1f})"
+                )
     if len(lines) == 4:  # the header only
         return f"No run of {LABELS[family]} has finished yet.\n"
-    lines += ["", "Where communication's gain (with minus without, mean over seeds) has the other sign than the "
-                  "paper's: " + ("; ".join(differ) if differ else "none") + ". The case-by-case account is in "
-              "[results/analysis.md](../results/analysis.md).", "",
-              f"![learning curves of {LABELS[family]} and {LABELS[family + '_coda']}]"
-              f"(../{curves})"]  # the page is in docs/, the path from the repository's root
+    lines += [
+        "",
+        "Where communication's gain (with minus without, mean over seeds) has the other sign than the "
+        "paper's: " + ("; ".join(differ) if differ else "none") + ". The case-by-case account is in "
+        "[results/analysis.md](../results/analysis.md).",
+        "",
+        f"![learning curves of {LABELS[family]} and {LABELS[family + '_coda']}](../{curves})",
+    ]  # the page is in docs/, the path from the repository's root
     return "\n".join(lines) + "\n"
 
 
 def readme_table(table: dict, improvement: dict) -> str:
     """The README's results: every case run at the protocol's settings with both variants, beside the paper."""
-    lines = ["| algorithm | task-dataset | without comm | with comm (CODA) | paper: without / with |", "|---|---|---|---|---|"]
+    lines = [
+        "| algorithm | task-dataset | without comm | with comm (CODA) | paper: without / with |",
+        "|---|---|---|---|---|",
+    ]
     for family in ("b3c", "omiga"):
         for (task, dataset), columns in protocol_rows(table).items():
             base, coda = columns.get(family), columns.get(f"{family}_coda")
             if base and coda:
                 paper = PAPER_TABLE_1.get((task, dataset))
-                cited = (f"{paper[COLUMNS.index(family)][0]:.1f} / {paper[COLUMNS.index(family + '_coda')][0]:.1f}"
-                         if paper else "-")
-                lines.append(f"| {LABELS[family]} | {task} {dataset} | {fmt([r.score for r in base])} | "
-                             f"{fmt([r.score for r in coda])} | {cited} |")
+                cited = (
+                    f"{paper[COLUMNS.index(family)][0]:.1f} / {paper[COLUMNS.index(family + '_coda')][0]:.1f}"
+                    if paper
+                    else "-"
+                )
+                lines.append(
+                    f"| {LABELS[family]} | {task} {dataset} | {fmt([r.score for r in base])} | "
+                    f"{fmt([r.score for r in coda])} | {cited} |"
+                )
     e = improvement.get(("partial", "b3c"))
     if e:
-        lines += ["", f"Under partial observability, over {e['cases']} cases x {e['seeds']} seeds: probability of "
-                      f"improvement P(B3C+CODA > B3C) = {e['p']:.3f} [95 % CI {e['lo']:.3f}, {e['hi']:.3f}] (rliable); "
-                      f"B3C+CODA wins {e['pairs'][0]} of the {e['pairs'][1]} same-seed pairs of all partially observable B3C "
-                      f"cases run."]
+        lines += [
+            "",
+            f"Under partial observability, over {e['cases']} cases x {e['seeds']} seeds: probability of "
+            f"improvement P(B3C+CODA > B3C) = {e['p']:.3f} [95 % CI {e['lo']:.3f}, {e['hi']:.3f}] (rliable); "
+            f"B3C+CODA wins {e['pairs'][0]} of the {e['pairs'][1]} same-seed pairs of all partially observable B3C "
+            f"cases run.",
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -954,7 +1108,7 @@ def with_block(page: str, text: str, begin: str = README_BEGIN, end: str = READM
     if begin not in page or end not in page:
         raise ValueError(f"{name} lacks the markers {begin} and {end}")
     head, rest = page.split(begin, 1)
-    return head + begin + "\n" + text + rest[rest.index(end):]
+    return head + begin + "\n" + text + rest[rest.index(end) :]
 
 
 @dataclass
@@ -985,5 +1139,7 @@ if __name__ == "__main__":
         with open(f"{path}.tmp.{os.getpid()}", "w") as f:
             f.write(content)
         os.replace(f"{path}.tmp.{os.getpid()}", path)
-    print(f"wrote RESULTS.md, the results blocks of README.md, {' and '.join(DOCS_PAGES.values())}, and "
-          f"{os.path.join(RESULTS, 'figures')}/")
+    print(
+        f"wrote RESULTS.md, the results blocks of README.md, {' and '.join(DOCS_PAGES.values())}, and "
+        f"{os.path.join(RESULTS, 'figures')}/"
+    )

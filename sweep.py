@@ -15,7 +15,9 @@ name plus `__rerun`) is recorded in results/reruns/<run>/ instead. `python resul
 from results/.
 """
 
+import csv
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -25,8 +27,6 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field, replace
 from itertools import product
 from typing import Literal
-
-import results
 
 ROOT = os.path.dirname(os.path.abspath(__file__))
 SCRIPTS = {"b3c": "b3c_coda.py", "omiga": "omiga_coda.py"}
@@ -70,10 +70,25 @@ class Spec:
 
     def command(self, iterations: int, eval_every: int, eval_episodes: int = 0) -> list[str]:
         iterations, eval_every = self.schedule(iterations, eval_every)
-        args = [sys.executable, os.path.join(ROOT, SCRIPTS[self.algorithm]), "--task", self.task,
-                "--dataset", self.dataset,
-                "--comm" if self.comm else "--no-comm", "--seed", str(self.seed), "--iterations", str(iterations),
-                "--eval-every", str(eval_every), "--threads", "1", "--run-name", self.name]
+        args = [
+            sys.executable,
+            os.path.join(ROOT, SCRIPTS[self.algorithm]),
+            "--task",
+            self.task,
+            "--dataset",
+            self.dataset,
+            "--comm" if self.comm else "--no-comm",
+            "--seed",
+            str(self.seed),
+            "--iterations",
+            str(iterations),
+            "--eval-every",
+            str(eval_every),
+            "--threads",
+            "1",
+            "--run-name",
+            self.name,
+        ]
         if self.alpha is not None:
             args += ["--alpha", str(self.alpha)]
         if self.obs_convention != "raw":
@@ -85,8 +100,10 @@ class Spec:
 
 def grid(algorithms, tasks_datasets, seeds, alphas=(None,), variants=(True, False), obs_convention="raw") -> list[Spec]:
     """Seed by seed, and both variants of a case side by side: a sweep cut off early still holds paired runs."""
-    return [Spec(a, comm, t, d, s, alpha, obs_convention)
-            for s, (t, d), alpha, a, comm in product(seeds, tasks_datasets, alphas, algorithms, variants)]
+    return [
+        Spec(a, comm, t, d, s, alpha, obs_convention)
+        for s, (t, d), alpha, a, comm in product(seeds, tasks_datasets, alphas, algorithms, variants)
+    ]
 
 
 def table_2_alphas(task: str, dataset: str, alphas) -> list:
@@ -106,19 +123,80 @@ def table_2_alphas(task: str, dataset: str, alphas) -> list:
 TIER_3_TABLE_2_ALPHA = {("hc-k1", "m2"): 4, ("hc-k0", "m1-m2"): 1}
 
 
+FULLY_OBSERVABLE = ("hop", "ant", "hc")
+
+# The paper's Table 1 (3 seeds, 1e6 iterations, its own datasets): mean and std of OMIGA, B3C (FACMAC+B3C),
+# OMIGA+CODA and B3C+CODA, shown beside ours.
+PAPER_TABLE_1 = {
+    ("hop", "e"): ((1244.9, 424.8), (3619.7, 1.6), (1031.5, 672.4), (3592.8, 25.1)),
+    ("hop", "m"): ((975.5, 294.4), (3242.7, 129.1), (1091.2, 51.6), (3253.8, 33.8)),
+    ("hop", "mr"): ((840.5, 249.1), (736.8, 469.4), (1622.0, 441.8), (1327.9, 269.0)),
+    ("hop", "me"): ((1313.4, 647.2), (3328.0, 369.8), (1430.6, 817.5), (3572.1, 60.9)),
+    ("ant", "e"): ((2048.6, 11.8), (2162.8, 46.0), (2052.0, 6.2), (2193.3, 56.3)),
+    ("ant", "m"): ((1421.4, 10.1), (1516.5, 14.8), (1414.6, 3.3), (1521.5, 838.1)),
+    ("ant", "mr"): ((1085.8, 67.9), (1259.8, 302.4), (1022.3, 54.8), (954.0, 78.1)),
+    ("ant", "me"): ((1291.8, 869.0), (2077.6, 194.2), (1894.7, 44.1), (2080.1, 154.1)),
+    ("hc", "e"): ((3148.2, 172.5), (5403.5, 169.7), (3674.8, 441.9), (5447.2, 453.3)),
+    ("hc", "m"): ((2684.2, 43.8), (4756.6, 56.3), (2544.0, 85.8), (4707.6, 191.6)),
+    ("hc", "mr"): ((2339.4, 205.6), (4602.6, 150.2), (2469.0, 164.0), (4798.7, 33.2)),
+    ("hc", "me"): ((2809.2, 1021.1), (5413.7, 99.4), (2622.5, 77.6), (5517.5, 45.1)),
+    ("hc-k0", "e"): ((1390.1, 5.2), (1396.8, 4.5), (1388.1, 3.6), (1390.8, 13.5)),
+    ("hc-k0", "m1"): ((1106.3, 1.1), (1141.6, 18.9), (1119.0, 10.0), (1209.2, 16.0)),
+    ("hc-k0", "m2"): ((847.6, 20.0), (1195.0, 51.9), (839.0, 16.2), (1318.6, 54.9)),
+    ("hc-k0", "e-m1"): ((1199.5, 14.1), (1307.1, 27.3), (1129.9, 38.6), (1306.4, 70.8)),
+    ("hc-k0", "e-m2"): ((1097.9, 19.3), (1230.0, 40.5), (956.9, 63.3), (1330.0, 24.0)),
+    ("hc-k0", "m1-m2"): ((1027.3, 11.0), (1210.1, 22.8), (1003.7, 19.3), (1395.0, 13.1)),
+    ("hc-k1", "e"): ((3760.8, 5.1), (3760.5, 24.2), (3764.6, 3.9), (3786.9, 41.9)),
+    ("hc-k1", "m1"): ((2017.3, 18.1), (2508.1, 55.7), (1999.0, 33.6), (2645.0, 53.8)),
+    ("hc-k1", "m2"): ((1196.5, 80.9), (2187.8, 66.7), (1283.2, 13.6), (2338.2, 53.8)),
+    ("hc-k1", "e-m1"): ((2112.3, 72.5), (2682.0, 175.4), (2074.2, 69.5), (3762.1, 64.1)),
+    ("hc-k1", "e-m2"): ((1088.2, 110.6), (1102.8, 349.8), (1212.1, 46.5), (3320.6, 319.2)),
+    ("hc-k1", "m1-m2"): ((1633.5, 48.0), (2222.6, 84.1), (1525.3, 158.0), (2531.1, 37.2)),
+    ("sw-k0", "e"): ((430.7, 1.4), (430.3, 2.6), (430.7, 1.8), (432.1, 3.3)),
+    ("sw-k0", "m1"): ((288.3, 1.0), (289.5, 1.1), (288.3, 1.1), (289.1, 0.2)),
+    ("sw-k0", "m2"): ((142.6, 1.6), (155.3, 1.7), (139.0, 0.7), (138.3, 16.0)),
+    ("sw-k0", "e-m1"): ((261.4, 19.2), (297.1, 53.8), (295.1, 2.6), (330.3, 9.2)),
+    ("sw-k0", "e-m2"): ((148.2, 3.5), (211.9, 8.4), (149.6, 13.3), (363.8, 37.2)),
+    ("sw-k0", "m1-m2"): ((205.8, 20.7), (189.9, 7.7), (209.7, 36.8), (276.6, 3.1)),
+    ("pp-0.5", "e"): ((186.1, 61.9), (183.5, 4.5), (192.4, 52.0), (189.1, 56.6)),
+    ("pp-0.5", "m"): ((40.9, 9.2), (87.7, 29.1), (43.1, 13.4), (88.6, 32.3)),
+    ("pp-0.5", "e-m"): ((91.7, 28.0), (163.4, 83.5), (129.7, 24.1), (183.6, 56.2)),
+}
+
+
 # partially observable MuJoCo cases run by tier1 and tier2 (and hc-k1 m2 at Table 2's alpha by tier3)
-PARTIAL_CASES_RUN = {("hc-k1", "e-m1"), ("hc-k1", "e-m2"), ("sw-k0", "e-m2"), ("hc-k0", "m1-m2"), ("hc-k1", "e"),
-                     ("hc-k1", "m2")}
+PARTIAL_CASES_RUN = {
+    ("hc-k1", "e-m1"),
+    ("hc-k1", "e-m2"),
+    ("sw-k0", "e-m2"),
+    ("hc-k0", "m1-m2"),
+    ("hc-k1", "e"),
+    ("hc-k1", "m2"),
+}
 # the cases of Table 1 in the paper's row order: fully observable MuJoCo, partially observable MuJoCo, predator-prey
-FULL_CASES = [case for case in results.PAPER_TABLE_1 if case[0] in results.FULLY_OBSERVABLE]
-PREDATOR_PREY_CASES = [case for case in results.PAPER_TABLE_1 if case[0].startswith("pp-")]
-PARTIAL_CASES = [case for case in results.PAPER_TABLE_1 if case not in FULL_CASES + PREDATOR_PREY_CASES]
+FULL_CASES = [case for case in PAPER_TABLE_1 if case[0] in FULLY_OBSERVABLE]
+PREDATOR_PREY_CASES = [case for case in PAPER_TABLE_1 if case[0].startswith("pp-")]
+PARTIAL_CASES = [case for case in PAPER_TABLE_1 if case not in FULL_CASES + PREDATOR_PREY_CASES]
 # the partially observable MuJoCo cases that tiers 1-3 do not run, where B3C has seed 0 only (b3c-partial)
 B3C_PARTIAL_CASES = [case for case in PARTIAL_CASES if case not in PARTIAL_CASES_RUN]
 # the fully observable cases but tier 2's hop mr, which has its three seeds
 OMIGA_FULL_CASES = [case for case in FULL_CASES if case != ("hop", "mr")]
-SUITES = ("tier1", "tier2", "tier3", "obs", "headline-1e6", "full-1e6", "omiga-full", "b3c-partial", "reruns", "omiga-full-seeds",
-          "b3c-partial-seeds", "omiga-partial", "b3c-full", "predator-prey")
+SUITES = (
+    "tier1",
+    "tier2",
+    "tier3",
+    "obs",
+    "headline-1e6",
+    "full-1e6",
+    "omiga-full",
+    "b3c-partial",
+    "reruns",
+    "omiga-full-seeds",
+    "b3c-partial-seeds",
+    "omiga-partial",
+    "b3c-full",
+    "predator-prey",
+)
 
 
 def suite(name: str) -> list[Spec]:
@@ -126,15 +204,21 @@ def suite(name: str) -> list[Spec]:
     if name == "tier1":  # the headline claims, where the paper finds the largest communication gains
         return grid(["b3c"], [("hc-k1", "e-m1"), ("hc-k1", "e-m2"), ("sw-k0", "e-m2"), ("hc-k0", "m1-m2")], seeds)
     if name == "tier2":  # controls, and OMIGA's claim
-        return grid(["b3c"], [("hc-k1", "e"), ("hc", "e"), ("pp-0.5", "e-m")], seeds) + \
-            grid(["omiga"], [("hop", "mr")], seeds)
+        return grid(["b3c"], [("hc-k1", "e"), ("hc", "e"), ("pp-0.5", "e-m")], seeds) + grid(
+            ["omiga"], [("hop", "mr")], seeds
+        )
     if name == "tier3":  # the alpha sweep of Fig. 3
-        return [spec for case in (("hc-k1", "m2"), ("hc-k0", "m1-m2"))
-                for spec in grid(["b3c"], [case], (0,), table_2_alphas(*case, (1, 2, 4, 8)))]
+        return [
+            spec
+            for case in (("hc-k1", "m2"), ("hc-k0", "m1-m2"))
+            for spec in grid(["b3c"], [case], (0,), table_2_alphas(*case, (1, 2, 4, 8)))
+        ]
     if name == "obs":  # the observation convention on fully observable data, where OMIGA's claim lives
         return grid(["omiga"], [("hop", "mr")], (0,), obs_convention="omiga")
     if name == "headline-1e6":  # the paper's protocol on the headline case: 1e6 iterations, evaluated every 5e4
-        pair = [Spec("b3c", comm, "hc-k1", "e-m2", 0, iterations=1_000_000, eval_every=50_000) for comm in (True, False)]
+        pair = [
+            Spec("b3c", comm, "hc-k1", "e-m2", 0, iterations=1_000_000, eval_every=50_000) for comm in (True, False)
+        ]
         # B3C+CODA again, on the rollout B3C trained on where another CPU rolled out the first B3C+CODA's dataset
         return pair + [replace(pair[0], rerun=True)]
     if name == "full-1e6":  # the paper's protocol on fully observable hc e, where B3C+CODA should add little
@@ -155,8 +239,11 @@ def suite(name: str) -> list[Spec]:
         return grid(["b3c", "omiga"], PREDATOR_PREY_CASES, seeds)
     if name == "reruns":  # seed 0 again of the +CODA cases committed before runs kept their final actor
         committed = suite("tier1") + suite("tier2") + suite("tier3") + grid(["omiga"], [("hc-k1", "e")], (0,))
-        return list(dict.fromkeys(replace(spec, rerun=True) for spec in committed
-                                  if spec.comm and spec.seed == 0 and spec.alpha is None))
+        return list(
+            dict.fromkeys(
+                replace(spec, rerun=True) for spec in committed if spec.comm and spec.seed == 0 and spec.alpha is None
+            )
+        )
     raise ValueError(f"unknown suite {name!r}: {', '.join(SUITES)}")
 
 
@@ -164,13 +251,61 @@ def suite(name: str) -> list[Spec]:
 # one run
 
 
+def evaluation_iterations(iterations: int, eval_every: int) -> list[int]:
+    """Where a run of the protocol evaluates: every eval_every iterations, and at its last iteration."""
+    return list(range(eval_every, iterations + 1, eval_every)) + ([iterations] if iterations % eval_every else [])
+
+
+def read_metrics(path: str, iterations: int, eval_every: int) -> list[tuple[int, float, float, float]]:
+    """The evaluations (iteration, return mean, return std, normalised score) of a metrics.csv, after checking
+    that every row is whole, the iterations strictly increase and the evaluations fall where the protocol puts
+    them (a prefix of evaluation_iterations). Raises ValueError naming the file and the row."""
+    with open(path, newline="") as f:
+        text = f.read()
+    if text and not text.endswith("\n"):
+        raise ValueError(f"{path}: cut mid-line (row {text.count(chr(10))} has no line end)")
+    rows = list(csv.reader(text.splitlines()))
+    needed = ("iteration", "eval_return_mean", "eval_return_std", "normalized_score")
+    if not rows or any(name not in rows[0] for name in needed):
+        raise ValueError(f"{path}: the header lacks one of {needed}")
+    header, expected, evaluations, previous = rows[0], evaluation_iterations(iterations, eval_every), [], 0
+    column = {name: header.index(name) for name in needed}
+    for number, row in enumerate(rows[1:], 1):
+        if len(row) != len(header):
+            raise ValueError(f"{path}: row {number} has {len(row)} fields, the header {len(header)}")
+        try:
+            iteration = int(row[column["iteration"]])
+            values = [float(row[column[name]]) if row[column[name]] else None for name in needed[1:]]
+        except ValueError as error:
+            raise ValueError(f"{path}: row {number} is not numbers ({error})") from None
+        if iteration <= previous:
+            raise ValueError(
+                f"{path}: row {number} is at iteration {iteration}, not after the previous row's {previous}"
+            )
+        previous = iteration
+        if any(v is not None and not math.isfinite(v) for v in values):
+            raise ValueError(f"{path}: row {number} (iteration {iteration}) holds a value that is not finite")
+        if all(v is None for v in values):
+            continue
+        if any(v is None for v in values):
+            raise ValueError(f"{path}: row {number} (iteration {iteration}) has only some of the evaluation columns")
+        if len(evaluations) >= len(expected) or iteration != expected[len(evaluations)]:
+            where = f"{expected[len(evaluations)]}" if len(evaluations) < len(expected) else "no further iteration"
+            raise ValueError(
+                f"{path}: row {number} evaluates at iteration {iteration}, where the protocol "
+                f"(--iterations {iterations}, --eval-every {eval_every}) evaluates at {where}"
+            )
+        evaluations.append((iteration, *values))
+    return evaluations
+
+
 def evaluations(folder: str) -> list[tuple[int, float, float, float]]:
-    """The evaluations of a run's record (results.read_metrics checks every row); [] before the first."""
+    """The evaluations of a run's record (read_metrics checks every row); [] before the first."""
     if not os.path.exists(os.path.join(folder, "metrics.csv")) or not os.path.exists(os.path.join(folder, "run.json")):
         return []
     with open(os.path.join(folder, "run.json")) as f:
         args = json.load(f)["args"]
-    return results.read_metrics(os.path.join(folder, "metrics.csv"), int(args["iterations"]), int(args["eval_every"]))
+    return read_metrics(os.path.join(folder, "metrics.csv"), int(args["iterations"]), int(args["eval_every"]))
 
 
 def finished(folder: str, iterations: int) -> bool:
@@ -180,9 +315,11 @@ def finished(folder: str, iterations: int) -> bool:
 
 # The training process gets SIGKILL when the sweep ends, however it ends (Linux's PR_SET_PDEATHSIG, which exec
 # keeps); it exits at once if the sweep was already gone before that was set.
-LAUNCHER = ("import ctypes, os, signal, sys; ctypes.CDLL(None).prctl(1, signal.SIGKILL); "  # 1: PR_SET_PDEATHSIG
-            "os.getppid() == int(sys.argv[1]) or sys.exit('the sweep ended before this run started'); "
-            "os.execv(sys.executable, [sys.executable, *sys.argv[2:]])")
+LAUNCHER = (
+    "import ctypes, os, signal, sys; ctypes.CDLL(None).prctl(1, signal.SIGKILL); "  # 1: PR_SET_PDEATHSIG
+    "os.getppid() == int(sys.argv[1]) or sys.exit('the sweep ended before this run started'); "
+    "os.execv(sys.executable, [sys.executable, *sys.argv[2:]])"
+)
 
 
 def child(command: list[str]) -> list[str]:
@@ -190,7 +327,7 @@ def child(command: list[str]) -> list[str]:
     return [sys.executable, "-c", LAUNCHER, str(os.getpid()), *command[1:]] if sys.platform == "linux" else command
 
 
-# the message ablations of every +CODA run's final actor (replace_received_messages in the training scripts)
+# the message ablations of every +CODA run's final actor (messages.py)
 ABLATIONS = ("own", "others-shuffled", "others-mean", "self-only", "output-shuffled")
 
 
@@ -204,20 +341,44 @@ def commit_actor(run_dir: str, target: str) -> str:
 
 
 def message_scores(spec: Spec, actor: str, workdir: str, eval_episodes: int) -> dict:
-    """The committed actor's return under every message ablation (one --eval-only --messages ... run, as JSON)."""
+    """The committed actor's return under every message ablation (one messages.py run, as JSON)."""
     output = os.path.join(workdir, "logs", f"{spec.name}.messages.json")
-    result = subprocess.run(child([sys.executable, os.path.join(ROOT, SCRIPTS[spec.algorithm]), "--eval-only", actor,
-                                   "--messages", *ABLATIONS, "--seed", str(spec.seed), "--threads", "1",
-                                   "--eval-episodes", str(eval_episodes), "--eval-output", output]),
-                            cwd=workdir, capture_output=True, text=True)
+    result = subprocess.run(
+        child(
+            [
+                sys.executable,
+                os.path.join(ROOT, "messages.py"),
+                actor,
+                "--messages",
+                *ABLATIONS,
+                "--seed",
+                str(spec.seed),
+                "--threads",
+                "1",
+                "--eval-episodes",
+                str(eval_episodes),
+                "--output",
+                output,
+            ]
+        ),
+        cwd=workdir,
+        capture_output=True,
+        text=True,
+    )
     if result.returncode != 0:
-        raise RuntimeError(f"--eval-only {actor} --messages {' '.join(ABLATIONS)} failed: "
-                           f"{result.stderr.strip()[-500:]}")
+        raise RuntimeError(
+            f"messages.py {actor} --messages {' '.join(ABLATIONS)} failed: {result.stderr.strip()[-500:]}"
+        )
     with open(output) as f:
         evaluation = json.load(f)
-    return {"actor": os.path.basename(actor), "episodes": evaluation["episodes"],
-            **{messages: [scores["return_mean"], scores["return_std"]]
-               for messages, scores in evaluation["evaluations"].items()}}
+    return {
+        "actor": os.path.basename(actor),
+        "episodes": evaluation["episodes"],
+        **{
+            messages: [scores["return_mean"], scores["return_std"]]
+            for messages, scores in evaluation["evaluations"].items()
+        },
+    }
 
 
 def copy_atomic(source: str, target: str):
@@ -273,8 +434,9 @@ def unpark(spec: Spec, workdir: str, results_dir: str):
 
 def status(spec: Spec, workdir: str, results_dir: str, iterations: int) -> str:
     iterations = spec.iterations or iterations
-    if finished(spec.record(results_dir), iterations) and \
-            (not spec.comm or os.path.exists(os.path.join(spec.record(results_dir), "messages.json"))):
+    if finished(spec.record(results_dir), iterations) and (
+        not spec.comm or os.path.exists(os.path.join(spec.record(results_dir), "messages.json"))
+    ):
         return "done"
     done = evaluations(os.path.join(workdir, "runs", spec.name))
     if done and done[-1][0] >= iterations:
@@ -314,10 +476,18 @@ def run_one(spec: Spec, workdir: str, results_dir: str, iterations: int, eval_ev
         shutil.rmtree(os.path.join(spec.record(results_dir), "in_progress"), ignore_errors=True)
         done = evaluations(spec.record(results_dir))
     except Exception as error:  # a failed collection or a refused record is reported like a failed run
-        return {"name": spec.name, "ok": False, "seconds": time.time() - start,
-                "tail": f"{type(error).__name__}: {error}"}
-    return {"name": spec.name, "ok": True, "seconds": time.time() - start,
-            "score": sum(e[1] for e in done[-3:]) / len(done[-3:])}
+        return {
+            "name": spec.name,
+            "ok": False,
+            "seconds": time.time() - start,
+            "tail": f"{type(error).__name__}: {error}",
+        }
+    return {
+        "name": spec.name,
+        "ok": True,
+        "seconds": time.time() - start,
+        "score": sum(e[1] for e in done[-3:]) / len(done[-3:]),
+    }
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -384,8 +554,14 @@ def specs_of(args: Args) -> list[Spec]:
         specs = []
         for task, dataset in product(args.tasks, args.datasets):
             alphas = table_2_alphas(task, dataset, args.alphas) if args.alphas else [None]
-            specs += grid(args.algorithms, [(task, dataset)], args.seeds, alphas,
-                          [v == "comm" for v in args.variants], args.obs_convention)
+            specs += grid(
+                args.algorithms,
+                [(task, dataset)],
+                args.seeds,
+                alphas,
+                [v == "comm" for v in args.variants],
+                args.obs_convention,
+            )
     if not args.only:
         return specs
     by_name = {spec.name: spec for spec in specs}
@@ -424,8 +600,12 @@ def main(args: Args) -> int:
     start, seconds, failed = time.time(), [], 0
     if args.launcher == "local":
         with ThreadPoolExecutor(args.workers) as pool:
-            futures = [pool.submit(run_one, s, args.workdir, args.results_dir, args.iterations, args.eval_every,
-                                   args.eval_episodes) for s in todo]
+            futures = [
+                pool.submit(
+                    run_one, s, args.workdir, args.results_dir, args.iterations, args.eval_every, args.eval_episodes
+                )
+                for s in todo
+            ]
             for done, future in enumerate(as_completed(futures), 1):
                 result = future.result()
                 seconds.append(result["seconds"])
@@ -437,14 +617,25 @@ def main(args: Args) -> int:
         cluster = {"slurm": "slurm", "submitit-local": "local", "submitit-debug": "debug"}[args.launcher]
         executor = submitit.AutoExecutor(folder=os.path.join(args.workdir, "logs", "submitit"), cluster=cluster)
         if cluster == "slurm":
-            executor.update_parameters(slurm_partition=args.slurm_partition or None, timeout_min=args.slurm_time,
-                                       cpus_per_task=args.slurm_cpus, gpus_per_node=args.slurm_gpus,
-                                       slurm_array_parallelism=args.slurm_parallelism)
+            executor.update_parameters(
+                slurm_partition=args.slurm_partition or None,
+                timeout_min=args.slurm_time,
+                cpus_per_task=args.slurm_cpus,
+                gpus_per_node=args.slurm_gpus,
+                slurm_array_parallelism=args.slurm_parallelism,
+            )
         else:
             executor.update_parameters(timeout_min=args.slurm_time)
         n = len(todo)
-        jobs = executor.map_array(run_one, todo, [args.workdir] * n, [args.results_dir] * n, [args.iterations] * n,
-                                  [args.eval_every] * n, [args.eval_episodes] * n)
+        jobs = executor.map_array(
+            run_one,
+            todo,
+            [args.workdir] * n,
+            [args.results_dir] * n,
+            [args.iterations] * n,
+            [args.eval_every] * n,
+            [args.eval_episodes] * n,
+        )
         for done, job in enumerate(jobs, 1):
             result = job.result()
             seconds.append(result["seconds"])

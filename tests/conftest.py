@@ -65,7 +65,9 @@ def tiny_hck1(policy_dir, tmp_path_factory):
 @pytest.fixture(scope="session")
 def expert_hck1(tmp_path_factory):
     """4 episodes (4000 transitions) of the shipped hc-k1 expert policy (mean return about 3400), as .npz."""
-    dataset = data.rollout("hc-k1", [os.path.join(data.POLICY_DIR, "hc-k1", "e.pt")], episodes=4, seed=0, progress=False)
+    dataset = data.rollout(
+        "hc-k1", [os.path.join(data.POLICY_DIR, "hc-k1", "e.pt")], episodes=4, seed=0, progress=False
+    )
     path = str(tmp_path_factory.mktemp("datasets") / "hc-k1-expert.npz")
     data.save(dataset, path)
     return path
@@ -126,22 +128,34 @@ print(json.dumps(codes))
 
 def run_warm(script: str, jobs: list, cwd) -> list[tuple[int, str, str]]:
     """(exit status, stdout, stderr) of each job of WARM_RUNNER, run one after the other."""
-    result = subprocess.run([sys.executable, "-c", WARM_RUNNER, ROOT, os.path.join(ROOT, script), json.dumps(jobs)],
-                            cwd=cwd, capture_output=True, text=True, timeout=600)
+    result = subprocess.run(
+        [sys.executable, "-c", WARM_RUNNER, ROOT, os.path.join(ROOT, script), json.dumps(jobs)],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert result.returncode == 0, result.stderr
     codes = json.loads(result.stdout.splitlines()[-1])
-    return [(code, open(os.path.join(cwd, f"job{i}.out")).read(), open(os.path.join(cwd, f"job{i}.err")).read())
-            for i, code in enumerate(codes)]
+    return [
+        (code, open(os.path.join(cwd, f"job{i}.out")).read(), open(os.path.join(cwd, f"job{i}.err")).read())
+        for i, code in enumerate(codes)
+    ]
 
 
 def assert_reload_gives_identical_actions(module, learner, buffer, path):
-    """Train a few steps, save the actor as the script does, reload it, compare deterministic actions."""
+    """Train a few steps, save the actor as a run does, reload it as messages.py does, compare deterministic actions."""
+    import messages
+    import record
+
     for _ in range(3):
         learner.update(buffer.sample(16))
-    module.save_model(path, learner.actor, learner.args, 6, 4, 1, None, 1.0, iteration=3)
-    actor, saved = module.load_model(path, torch.device("cpu"))
+    model = {"n_agents": 6, "obs_dim": 4, "act_dim": 1, "obs_convention": "raw", "dataset_return_mean": 1.0}
+    record.save_model(path, module.SCRIPT, learner.actor, learner.args, model, iteration=3)
+    loaded_module, actor, saved = messages.load_actor(path, torch.device("cpu"))
     obs = torch.randn(7, 6, 4)
-    assert saved["iteration"] == 3 and torch.equal(actor.act(obs), learner.actor.act(obs))
+    assert loaded_module is module and saved["iteration"] == 3
+    assert torch.equal(actor.act(obs), learner.actor.act(obs))
 
 
 def write_vault(base, leaves: dict, vault_index: int):
@@ -168,9 +182,10 @@ def write_vault(base, leaves: dict, vault_index: int):
         return {"driver": "zarr", "kvstore": {"driver": "ocdbt", "base": f"file://{base}", "path": name}}
 
     for name, x in flat.items():
-        store = ts.open(spec(name), dtype=x.dtype.name, shape=(x.shape[0], int(10e12), *x.shape[2:]),
-                        create=True).result()
-        store[:, :x.shape[1]].write(x).result()
+        store = ts.open(
+            spec(name), dtype=x.dtype.name, shape=(x.shape[0], int(10e12), *x.shape[2:]), create=True
+        ).result()
+        store[:, : x.shape[1]].write(x).result()
     index = ts.open(spec("vault_index"), dtype="int32", shape=(1,), create=True).result()
     index.write(np.array([vault_index], np.int32)).result()
 
@@ -186,8 +201,13 @@ def write_omiga(path, T=30, n_agents=6, state_dim=17, act_dim=1, drop=None, obs_
         s, o = state, np.repeat(state[:, None], n_agents, 1)
     if obs_width:
         o = rng.normal(size=(T, n_agents, obs_width))
-    fields = {"s": s, "o": o, "a": rng.uniform(-1, 1, (T, n_agents, act_dim)), "r": rng.normal(size=(T, 1)),
-              "d": np.zeros((T, 1))}
+    fields = {
+        "s": s,
+        "o": o,
+        "a": rng.uniform(-1, 1, (T, n_agents, act_dim)),
+        "r": rng.normal(size=(T, 1)),
+        "d": np.zeros((T, 1)),
+    }
     fields["d"][[9, 29]] = 1
     with h5py.File(path, "w") as f:
         for k, v in fields.items():

@@ -101,7 +101,9 @@ def test_one_iteration_equals_the_official_order_written_out(tiny_hck1):
         torch.manual_seed(5)
         official_iteration(official, batch)
     for name in ("actor", "critic", "target_critic"):
-        for (key, a), b in zip(getattr(learner, name).state_dict().items(), getattr(official, name).state_dict().values()):
+        for (key, a), b in zip(
+            getattr(learner, name).state_dict().items(), getattr(official, name).state_dict().values()
+        ):
             torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6, msg=f"{name}.{key}")
 
 
@@ -115,12 +117,58 @@ def test_short_run_saves_and_reloads(tiny_hck1, tmp_path, comm):
     model = str(tmp_path / "runs" / "short" / "model.pt")
     picture = str(tmp_path / "attention.png")
     evaluations = tmp_path / "evaluations.json"
-    (code, _, err), (evaluated_code, evaluated, evaluated_err), (map_code, _, map_err) = run_warm("b3c_coda.py", [
-        [["--task", "hc-k1", "--dataset", tiny_hck1, comm, "--iterations", "40", "--log-every", "10",
-          "--eval-every", "40", "--eval-episodes", "2", "--hidden", "32", "--run-name", "short", "--threads", "1"], None],
-        [["--eval-only", model, "--eval-episodes", "2", "--messages", "own", "others-shuffled",
-          "--eval-output", str(evaluations), "--threads", "1"], None],
-        [["--eval-only", model, "--eval-episodes", "2", "--attention-map", picture, "--threads", "1"], None]], tmp_path)
+    ((code, _, err),) = run_warm(
+        "b3c_coda.py",
+        [
+            [
+                [
+                    "--task",
+                    "hc-k1",
+                    "--dataset",
+                    tiny_hck1,
+                    comm,
+                    "--iterations",
+                    "40",
+                    "--log-every",
+                    "10",
+                    "--eval-every",
+                    "40",
+                    "--eval-episodes",
+                    "2",
+                    "--hidden",
+                    "32",
+                    "--run-name",
+                    "short",
+                    "--threads",
+                    "1",
+                ],
+                None,
+            ]
+        ],
+        tmp_path,
+    )
+    (evaluated_code, evaluated, evaluated_err), (map_code, _, map_err) = run_warm(
+        "messages.py",
+        [
+            [
+                [
+                    model,
+                    "--eval-episodes",
+                    "2",
+                    "--messages",
+                    "own",
+                    "others-shuffled",
+                    "--output",
+                    str(evaluations),
+                    "--threads",
+                    "1",
+                ],
+                None,
+            ],
+            [[model, "--eval-episodes", "2", "--attention-map", picture, "--threads", "1"], None],
+        ],
+        tmp_path,
+    )
     assert code == 0, err
     rows = read_metrics(tmp_path / "runs" / "short")
     assert all(math.isfinite(float(r[k])) for r in rows for k in b3c_coda.B3C.metrics)
@@ -136,7 +184,9 @@ def test_short_run_saves_and_reloads(tiny_hck1, tmp_path, comm):
         assert evaluated_code != 0 and "does not communicate" in evaluated_err and not evaluations.exists()
         assert map_code != 0 and "does not communicate" in map_err and not os.path.exists(picture)
     card = json.load(open(tmp_path / "runs" / "short" / "dataset.json"))
-    assert card["episodes"] == 4 and card["return_max"] == pytest.approx(data.card(data.load_npz(tiny_hck1))["return_max"])
+    assert card["episodes"] == 4 and card["return_max"] == pytest.approx(
+        data.card(data.load_npz(tiny_hck1))["return_max"]
+    )
 
 
 def test_checkpoint_reload_gives_identical_actions(tiny_hck1, tmp_path):
@@ -151,29 +201,16 @@ def test_paper_defaults():
 
 
 def test_bad_arguments_fail_clearly(tiny_hck1, tmp_path):
-    bad = [(["--task", "walker"], "unknown task 'walker'"),
-           (["--task", "hop", "--dataset", tiny_hck1], "another task"),
-           (["--task", "hc-k1", "--dataset", "expert"], "unknown dataset 'expert'")]
-    failed = run_warm("b3c_coda.py", [[args + ["--iterations", "1", "--threads", "1"], None] for args, _ in bad], tmp_path)
+    bad = [
+        (["--task", "walker"], "unknown task 'walker'"),
+        (["--task", "hop", "--dataset", tiny_hck1], "another task"),
+        (["--task", "hc-k1", "--dataset", "expert"], "unknown dataset 'expert'"),
+    ]
+    failed = run_warm(
+        "b3c_coda.py", [[args + ["--iterations", "1", "--threads", "1"], None] for args, _ in bad], tmp_path
+    )
     for (code, _, err), (_, message) in zip(failed, bad):
         assert code != 0 and message in err, (message, err)
-
-
-def test_attention_weights_are_the_ones_the_module_uses():
-    """Each receiver's weights are a distribution over the senders, and weighting the value vectors by them gives
-    back the communication module's output."""
-    torch.manual_seed(0)
-    for heads in (1, 2):
-        comm = b3c_coda.Communication(encoding_dim=5, message_dim=4, heads=heads)
-        e = torch.randn(3, 6, 5)
-        weights = b3c_coda.attention_weights(comm, e)
-        assert weights.shape == (3, 6, 6)
-        torch.testing.assert_close(weights.sum(-1), torch.ones(3, 6))
-        if heads == 1:
-            c = comm.message(e)
-            v = c @ comm.query_key_value.weight.split(4)[2].T
-            expected = torch.nn.functional.layer_norm(c + weights @ v, (4,), comm.norm.weight, comm.norm.bias)
-            torch.testing.assert_close(comm(e), expected)
 
 
 def test_communication_is_eq5_with_residual_and_layer_norm():

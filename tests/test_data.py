@@ -53,7 +53,9 @@ def test_medium_replay_rolls_out_the_series(cached):
 def test_mixtures_take_first_halves_or_whole(cached):
     e, m2 = data.load("hc-k1", "e", episodes=4), data.load("hc-k1", "m2", episodes=4)
     mixed = data.load("hc-k1", "e-m2", episodes=4)
-    np.testing.assert_array_equal(mixed.episode_returns(), np.concatenate([e.episode_returns()[:2], m2.episode_returns()[:2]]))
+    np.testing.assert_array_equal(
+        mixed.episode_returns(), np.concatenate([e.episode_returns()[:2], m2.episode_returns()[:2]])
+    )
     me = data.load("hop", "me", episodes=4)  # OMIGA's medium-expert: both whole
     assert len(me.episode_returns()) == 8
 
@@ -207,11 +209,14 @@ def test_b3c_hdf5(tmp_path):
     np.testing.assert_allclose(loaded.episode_returns(), [r[0].sum(), r[1, :3].sum(), r[2].sum()], rtol=1e-5)
 
 
-@pytest.mark.parametrize("problem, match", [
-    (dict(drop="d"), r"missing keys \['d'\]"),
-    (dict(n_agents=3), "another task"),
-    (dict(obs_width=19), "19 values per agent"),
-])
+@pytest.mark.parametrize(
+    "problem, match",
+    [
+        (dict(drop="d"), r"missing keys \['d'\]"),
+        (dict(n_agents=3), "another task"),
+        (dict(obs_width=19), "19 values per agent"),
+    ],
+)
 def test_bad_hdf5_files(tmp_path, problem, match):
     path = str(tmp_path / "bad.hdf5")
     write_omiga(path, **problem)
@@ -223,14 +228,26 @@ def omiga_vault(base, fields, extra_steps=5):
     """The arrays of an OMIGA file (write_omiga) as an OG-MARL Vault of one batch entry, with extra_steps rows of
     noise past vault_index (a reader must stop at the index) and a leaf the reader does not need."""
     T, N = fields["o"].shape[:2]
-    pad = lambda x: np.concatenate([x, np.full((extra_steps,) + x.shape[1:], 7.0, x.dtype)])[None]  # noqa: E731
+
+    def pad(x):
+        return np.concatenate([x, np.full((extra_steps,) + x.shape[1:], 7.0, x.dtype)])[None]
+
     flags = np.repeat(fields["d"], N, -1).astype(np.float32)
-    write_vault(base, {"observations": pad(fields["o"].astype(np.float32)),
-                       "actions": pad(fields["a"].astype(np.float32)),
-                       "rewards": pad(np.repeat(fields["r"], N, -1).astype(np.float32)),
-                       "terminals": pad(flags), "truncations": pad(np.zeros_like(flags)),
-                       "infos": {"state": pad(fields["s"].astype(np.float32)),
-                                 "legals": pad(np.ones(fields["a"].shape, np.float32))}}, T)
+    write_vault(
+        base,
+        {
+            "observations": pad(fields["o"].astype(np.float32)),
+            "actions": pad(fields["a"].astype(np.float32)),
+            "rewards": pad(np.repeat(fields["r"], N, -1).astype(np.float32)),
+            "terminals": pad(flags),
+            "truncations": pad(np.zeros_like(flags)),
+            "infos": {
+                "state": pad(fields["s"].astype(np.float32)),
+                "legals": pad(np.ones(fields["a"].shape, np.float32)),
+            },
+        },
+        T,
+    )
 
 
 def test_an_og_marl_vault_reads_as_the_omiga_file_it_holds(tmp_path):

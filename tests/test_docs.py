@@ -10,8 +10,11 @@ LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 
 
 def markdown_files():
-    files = glob.glob(os.path.join(ROOT, "*.md")) + glob.glob(os.path.join(ROOT, "docs", "*.md")) + \
-        glob.glob(os.path.join(ROOT, "results", "*.md"))
+    files = (
+        glob.glob(os.path.join(ROOT, "*.md"))
+        + glob.glob(os.path.join(ROOT, "docs", "*.md"))
+        + glob.glob(os.path.join(ROOT, "results", "*.md"))
+    )
     return sorted(files)
 
 
@@ -49,8 +52,11 @@ def test_the_hyperparameter_page_is_table_2_as_the_code_applies_it():
         text = f.read()
     rows = re.findall(r"^\| `([\w.*-]+)` \| `([\w-]+)` \| ([\d.]+) \| ([\d.]+) \|$", text, flags=re.M)
     listed = {("pp" if task == "pp-*" else task, dataset): (float(alpha), float(m)) for task, dataset, alpha, m in rows}
-    expected = {(family, dataset): (float(a), float(m)) for family, datasets in b3c_coda.PAPER_ALPHA_M.items()
-                for dataset, (a, m) in datasets.items()}
+    expected = {
+        (family, dataset): (float(a), float(m))
+        for family, datasets in b3c_coda.PAPER_ALPHA_M.items()
+        for dataset, (a, m) in datasets.items()
+    }
     assert listed == expected
     defaults = dict(re.findall(r"^\| `--([\w-]+)` \| ([\d.e-]+)", text, flags=re.M))
     for module in (b3c_coda, omiga_coda):
@@ -65,8 +71,12 @@ def test_the_analysis_cites_the_papers_table_1_in_its_column_order():
     """Each entry's "the paper: B3C x +- s, B3C+CODA y +- t" is the paper's value for that algorithm: its Table 1
     lists OMIGA, B3C, OMIGA+CODA, B3C+CODA, so reading the columns in another order swaps a baseline's value."""
     import results
-    entry = re.compile(r"^- \*\*([\w.-]+) ([\w-]+), (B3C|OMIGA)\*\* \([^;]*; the paper: (?:B3C|OMIGA) ([\d.]+) \+- "
-                       r"([\d.]+),\s+(?:B3C|OMIGA)\+CODA ([\d.]+) \+- ([\d.]+)", re.M)
+
+    entry = re.compile(
+        r"^- \*\*([\w.-]+) ([\w-]+), (B3C|OMIGA)\*\* \([^;]*; the paper: (?:B3C|OMIGA) ([\d.]+) \+- "
+        r"([\d.]+),\s+(?:B3C|OMIGA)\+CODA ([\d.]+) \+- ([\d.]+)",
+        re.M,
+    )
     with open(os.path.join(ROOT, "results", "analysis.md")) as f:
         cited = entry.findall(f.read())
     wrong = []

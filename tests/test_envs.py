@@ -20,19 +20,22 @@ def view(task, agent):
     return [int(v) - 1 for v in obs[agent] if v != 0]
 
 
-@pytest.mark.parametrize("task, agent, expected", [
-    ("hc-k1", 0, [2, 11, 3, 5]),  # bthigh: own qpos, qvel; then bshin, fthigh qpos (sorted by name)
-    ("hc-k1", 2, [4, 13, 3]),  # bfoot: own, then bshin; padded with one zero
-    ("hc-k1", 5, [7, 16, 6]),
-    ("hc-k0", 3, [5, 14]),
-    ("hc-k2", 0, [2, 11, 3, 5, 4, 6]),
-    ("sw-k0", 0, [1, 14, 2, 15]),
-    ("sw-k0", 4, [9, 22, 10, 23]),
-    ("hop-k1", 1, [3, 9, 4, 2]),  # leg: own, then foot_joint before thigh_joint
-    # Ant agent 0, K=0, joints by name ankle1, ankle2, hip1, hip2; cfrc_ext bodies once each (27 + 6 (b - 1))
-    ("ant-k0", 0, [6, 20, *range(33, 51), 8, 22, *range(51, 69), 5, 19, *range(27, 33), 7, 21]),
-    ("ant-k1", 1, view("ant-k0", 1) + [5, 7]),  # one hop adds hip1 and hip2 qpos through the hip hyperedge
-])
+@pytest.mark.parametrize(
+    "task, agent, expected",
+    [
+        ("hc-k1", 0, [2, 11, 3, 5]),  # bthigh: own qpos, qvel; then bshin, fthigh qpos (sorted by name)
+        ("hc-k1", 2, [4, 13, 3]),  # bfoot: own, then bshin; padded with one zero
+        ("hc-k1", 5, [7, 16, 6]),
+        ("hc-k0", 3, [5, 14]),
+        ("hc-k2", 0, [2, 11, 3, 5, 4, 6]),
+        ("sw-k0", 0, [1, 14, 2, 15]),
+        ("sw-k0", 4, [9, 22, 10, 23]),
+        ("hop-k1", 1, [3, 9, 4, 2]),  # leg: own, then foot_joint before thigh_joint
+        # Ant agent 0, K=0, joints by name ankle1, ankle2, hip1, hip2; cfrc_ext bodies once each (27 + 6 (b - 1))
+        ("ant-k0", 0, [6, 20, *range(33, 51), 8, 22, *range(51, 69), 5, 19, *range(27, 33), 7, 21]),
+        ("ant-k1", 1, view("ant-k0", 1) + [5, 7]),  # one hop adds hip1 and hip2 qpos through the hip hyperedge
+    ],
+)
 def test_local_observation_layout(task, agent, expected):
     assert view(task, agent) == expected
 
@@ -55,10 +58,18 @@ def test_fully_observable_agents_see_the_state(task):
         np.testing.assert_array_equal(obs[:, i], state)
 
 
-@pytest.mark.parametrize("task, sizes", [
-    ("hop", (3, 11, 11, 1)), ("ant", (2, 105, 105, 4)), ("hc", (6, 17, 17, 1)), ("hc-k0", (6, 2, 17, 1)),
-    ("hc-k1", (6, 4, 17, 1)), ("sw-k0", (5, 4, 24, 2)), ("pp-0.5", (3, 16, 48, 2)),
-])
+@pytest.mark.parametrize(
+    "task, sizes",
+    [
+        ("hop", (3, 11, 11, 1)),
+        ("ant", (2, 105, 105, 4)),
+        ("hc", (6, 17, 17, 1)),
+        ("hc-k0", (6, 2, 17, 1)),
+        ("hc-k1", (6, 4, 17, 1)),
+        ("sw-k0", (5, 4, 24, 2)),
+        ("pp-0.5", (3, 16, 48, 2)),
+    ],
+)
 def test_paper_task_sizes(task, sizes):
     env = envs.make(task, 3)
     assert (env.n_agents, env.obs_dim, env.state_dim, env.act_dim) == sizes
@@ -76,8 +87,10 @@ def test_each_agent_drives_its_own_joints(task):
         actions = np.zeros((1, env.n_agents, env.act_dim))
         actions[0, agent] = 0.5
         env.step(actions)
-        driven = {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, model.actuator_trnid[a, 0]).replace("_", "")
-                  for a in np.flatnonzero(data.ctrl)}
+        driven = {
+            mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, model.actuator_trnid[a, 0]).replace("_", "")
+            for a in np.flatnonzero(data.ctrl)
+        }
         assert driven == {name.replace("_", "") for name in joints}
 
 
@@ -123,8 +136,11 @@ def test_evaluation_never_starts_where_a_dataset_episode_starts(task):
     predator-prey worlds). No evaluation environment of seeds 0-2 starts in a state those rollouts start in."""
     import data
 
-    series = max(len(data.policy_paths(task, quality)) for quality in ("e", "m", "mr") if
-                 os.path.exists(os.path.join(data.POLICY_DIR, task, quality if quality == "mr" else f"{quality}.pt")))
+    series = max(
+        len(data.policy_paths(task, quality))
+        for quality in ("e", "m", "mr")
+        if os.path.exists(os.path.join(data.POLICY_DIR, task, quality if quality == "mr" else f"{quality}.pt"))
+    )
     rollouts, evaluations = (1000, 100) if task == "pp-0.5" else (50, 32)
     dataset_starts = first_states(task, [1000 * p for p in range(series)], rollouts)
     evaluation = first_states(task, [envs.evaluation_seed(seed) for seed in range(3)], evaluations)

@@ -17,13 +17,32 @@ from conftest import run_warm
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-TRAIN = ["--task", "pp-0.5", "--num-envs", "2", "--num-steps", "32", "--eval-every", "64", "--eval-episodes", "1",
-         "--update-epochs", "2", "--run-name", "t"]
+TRAIN = [
+    "--task",
+    "pp-0.5",
+    "--num-envs",
+    "2",
+    "--num-steps",
+    "32",
+    "--eval-every",
+    "64",
+    "--eval-episodes",
+    "1",
+    "--update-epochs",
+    "2",
+    "--run-name",
+    "t",
+]
 
 
 def train(cwd, *args):
-    return subprocess.run([sys.executable, os.path.join(ROOT, "mappo.py"), *TRAIN, *args], cwd=cwd,
-                          capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, os.path.join(ROOT, "mappo.py"), *TRAIN, *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 def test_short_run_then_resume(tmp_path):
@@ -57,7 +76,10 @@ def test_resume_without_checkpoint_fails_clearly(tmp_path):
     assert result.returncode != 0 and "no checkpoint" in result.stderr
 
 
-SHIPPED = sorted(glob.glob(os.path.join(ROOT, "policies", "*", "*.pt")) + glob.glob(os.path.join(ROOT, "policies", "*", "mr", "*.pt")))
+SHIPPED = sorted(
+    glob.glob(os.path.join(ROOT, "policies", "*", "*.pt"))
+    + glob.glob(os.path.join(ROOT, "policies", "*", "mr", "*.pt"))
+)
 
 
 @pytest.mark.skipif(not SHIPPED, reason="no shipped policies")
@@ -74,6 +96,10 @@ def test_shipped_policy_acts(path):
 
 def test_the_trainer_does_not_import_the_dataset_module():
     """data.py reads behaviour policies through mappo.load_policy; mappo.py needs nothing of data.py."""
-    result = subprocess.run([sys.executable, "-c", "import sys, mappo; print('data' in sys.modules)"],
-                            cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))), capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, "-c", "import sys, mappo; print('data' in sys.modules)"],
+        cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+        capture_output=True,
+        text=True,
+    )
     assert result.stdout.strip() == "False", result.stderr

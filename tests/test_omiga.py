@@ -26,8 +26,12 @@ def test_losses_by_hand_with_clamp_and_shift():
     assert q_loss.item() == pytest.approx((4.0 - (1 + 0.5 * 6.0)) ** 2)  # = 0
     z = [1.0 * (3 - 1) / 2, min(2.0 * (30 - 1) / 2, 10.0)]  # [1, 29 clamped to 10]
     max_z = max(max(z), -1.0)
-    v_by_hand = (math.exp(z[0] - max_z) + math.exp(-max_z) * 1.0 * 1 / 2
-                 + math.exp(z[1] - max_z) + math.exp(-max_z) * 2.0 * 1 / 2) / 2
+    v_by_hand = (
+        math.exp(z[0] - max_z)
+        + math.exp(-max_z) * 1.0 * 1 / 2
+        + math.exp(z[1] - max_z)
+        + math.exp(-max_z) * 2.0 * 1 / 2
+    ) / 2
     assert v_loss.item() == pytest.approx(v_by_hand, rel=1e-6)
     assert policy_loss.item() == pytest.approx(-(math.exp(z[0]) * -1.0 + math.exp(z[1]) * -2.0) / 2, rel=1e-6)
     v_loss.backward()
@@ -53,7 +57,7 @@ def test_log_prob_of_tanh_gaussian():
     mean, log_std = actor(obs)
     action = torch.tensor([0.3, -0.5, 0.9, 0.0]).view(4, 1, 1).expand(4, 2, 1)
     u = torch.atanh(action)
-    expected = torch.distributions.Normal(mean, log_std.exp()).log_prob(u) - torch.log(1 - action ** 2)
+    expected = torch.distributions.Normal(mean, log_std.exp()).log_prob(u) - torch.log(1 - action**2)
     torch.testing.assert_close(actor.log_prob(obs, action, action_eps=1e-3), expected.sum(-1))
 
 
@@ -65,7 +69,7 @@ def test_actions_on_the_bound_are_scored_at_one_minus_action_eps():
     for action_eps in (1e-3, 1e-7):
         inside = bound * (1 - action_eps)
         u = torch.atanh(inside)  # +-3.8 for 1e-3, +-8.3 for 1e-7 (official OMIGA)
-        expected = torch.distributions.Normal(mean, log_std.exp()).log_prob(u) - torch.log(1 - inside ** 2)
+        expected = torch.distributions.Normal(mean, log_std.exp()).log_prob(u) - torch.log(1 - inside**2)
         torch.testing.assert_close(actor.log_prob(obs, bound, action_eps), expected.sum(-1))
 
 
@@ -111,17 +115,25 @@ def official_iteration(learner, batch, alpha=10.0, gamma=0.99, tau=0.005, action
     z = torch.clamp((w_t * q_t - w_t * v) / alpha, -10, 10)
     mean, log_std = actor(batch["obs"])
     a = batch["action"].clamp(-1 + action_eps, 1 - action_eps)
-    log_prob = (torch.distributions.Normal(mean, log_std.exp()).log_prob(torch.atanh(a)) - torch.log(1 - a ** 2)).sum(-1)
+    log_prob = (torch.distributions.Normal(mean, log_std.exp()).log_prob(torch.atanh(a)) - torch.log(1 - a**2)).sum(-1)
     policy_loss = -(torch.exp(z.detach()) * log_prob).mean()
     w, b = mixer_weights(mixer, batch["state"])
-    q_loss = (((w * values.q(torch.cat([batch["obs"], batch["action"], ids], -1))[..., 0]).sum(-1) + b
-               - batch["reward"] - gamma * (1 - batch["done"]) * next_v) ** 2).mean()
+    q_loss = (
+        (
+            (w * values.q(torch.cat([batch["obs"], batch["action"], ids], -1))[..., 0]).sum(-1)
+            + b
+            - batch["reward"]
+            - gamma * (1 - batch["done"]) * next_v
+        )
+        ** 2
+    ).mean()
     max_z = max(z.max().item(), -1.0)
     v_loss = (torch.exp(z - max_z) + math.exp(-max_z) * w_t * v / alpha).mean()
     for loss, optimizer, parameters in [
-            (policy_loss, learner.actor_optimizer, list(actor.parameters())),
-            (q_loss, learner.q_optimizer, [*values.q.parameters(), *mixer.parameters()]),
-            (v_loss, learner.v_optimizer, list(values.v.parameters()))]:
+        (policy_loss, learner.actor_optimizer, list(actor.parameters())),
+        (q_loss, learner.q_optimizer, [*values.q.parameters(), *mixer.parameters()]),
+        (v_loss, learner.v_optimizer, list(values.v.parameters())),
+    ]:
         for p, g in zip(parameters, torch.autograd.grad(loss, parameters, retain_graph=True)):
             p.grad = g
         torch.nn.utils.clip_grad_norm_(parameters, clip)
@@ -145,7 +157,9 @@ def test_one_iteration_equals_the_official_order_written_out(tiny_hck1):
         learner.update(batch)
         official_iteration(official, batch)
     for name in ("actor", "values", "mixer", "target_values", "target_mixer"):
-        for (key, a), b in zip(getattr(learner, name).state_dict().items(), getattr(official, name).state_dict().values()):
+        for (key, a), b in zip(
+            getattr(learner, name).state_dict().items(), getattr(official, name).state_dict().values()
+        ):
             torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6, msg=f"{name}.{key}")
 
 
@@ -162,11 +176,41 @@ def test_checkpoint_reload_gives_identical_actions(tiny_hck1, tmp_path):
 
 @pytest.mark.parametrize("comm", ["--comm", "--no-comm"])
 def test_short_run_is_finite_and_reloads(tiny_hck1, tmp_path, comm):
-    (code, _, err), (reload_code, reload, _) = run_warm("omiga_coda.py", [
-        [["--task", "hc-k1", "--dataset", tiny_hck1, comm, "--iterations", "40", "--log-every", "10", "--eval-every",
-          "40", "--eval-episodes", "2", "--hidden", "32", "--threads", "1", "--run-name", "s"], None],
-        [["--eval-only", str(tmp_path / "runs" / "s" / "model.pt"), "--eval-episodes", "2", "--threads", "1"], None]],
-        tmp_path)
+    ((code, _, err),) = run_warm(
+        "omiga_coda.py",
+        [
+            [
+                [
+                    "--task",
+                    "hc-k1",
+                    "--dataset",
+                    tiny_hck1,
+                    comm,
+                    "--iterations",
+                    "40",
+                    "--log-every",
+                    "10",
+                    "--eval-every",
+                    "40",
+                    "--eval-episodes",
+                    "2",
+                    "--hidden",
+                    "32",
+                    "--threads",
+                    "1",
+                    "--run-name",
+                    "s",
+                ],
+                None,
+            ]
+        ],
+        tmp_path,
+    )
+    ((reload_code, reload, _),) = run_warm(
+        "messages.py",
+        [[[str(tmp_path / "runs" / "s" / "model.pt"), "--eval-episodes", "2", "--threads", "1"], None]],
+        tmp_path,
+    )
     assert code == 0 and reload_code == 0, err
     with open(tmp_path / "runs" / "s" / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
@@ -176,8 +220,11 @@ def test_short_run_is_finite_and_reloads(tiny_hck1, tmp_path, comm):
 
 
 def test_bad_action_eps_is_refused_before_any_work(tmp_path):
-    refused = run_warm("omiga_coda.py", [[["--task", "hc-k1", "--dataset", "e", "--action-eps", action_eps], None]
-                                         for action_eps in ("0", "1e-8")], tmp_path)
+    refused = run_warm(
+        "omiga_coda.py",
+        [[["--task", "hc-k1", "--dataset", "e", "--action-eps", action_eps], None] for action_eps in ("0", "1e-8")],
+        tmp_path,
+    )
     for (code, _, err), action_eps in zip(refused, (0.0, 1e-8)):
         assert code != 0 and f"--action-eps {action_eps}: must lie in (0, 1)" in err, err
     assert not (tmp_path / "runs").exists()

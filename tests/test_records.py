@@ -17,6 +17,7 @@ import torch
 import b3c_coda
 import data
 import omiga_coda
+import record
 import results
 import sweep
 from conftest import run_warm
@@ -28,31 +29,71 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 def losses_and_evaluations(path):
     """metrics.csv without its wall-clock columns."""
     with open(path) as f:
-        return [{k: v for k, v in row.items() if k not in ("seconds", "iterations_per_second")} for row in csv.DictReader(f)]
+        return [
+            {k: v for k, v in row.items() if k not in ("seconds", "iterations_per_second")} for row in csv.DictReader(f)
+        ]
 
 
 def tiny(dataset, *extra):
     """A short predator-prey run: 40 iterations, a row every 10, evaluations at 20 and 40."""
-    return ["--task", "pp-0.5", "--dataset", dataset, "--iterations", "40", "--log-every", "10", "--eval-every", "20",
-            "--eval-episodes", "1", "--hidden", "32", "--threads", "1", *extra]
+    return [
+        "--task",
+        "pp-0.5",
+        "--dataset",
+        dataset,
+        "--iterations",
+        "40",
+        "--log-every",
+        "10",
+        "--eval-every",
+        "20",
+        "--eval-episodes",
+        "1",
+        "--hidden",
+        "32",
+        "--threads",
+        "1",
+        *extra,
+    ]
 
 
 # (file, its n-th write): each row writes metrics.csv and checkpoint.pt, an evaluation model.pt between them;
 # each write of the evaluation at iteration 20 and of the final one at 40, the run then one write short of finished
-KILL_POINTS = [("metrics.csv", 2), ("model.pt", 1), ("checkpoint.pt", 2), ("metrics.csv", 4), ("model.pt", 2),
-               ("checkpoint.pt", 4)]
+KILL_POINTS = [
+    ("metrics.csv", 2),
+    ("model.pt", 1),
+    ("checkpoint.pt", 2),
+    ("metrics.csv", 4),
+    ("model.pt", 2),
+    ("checkpoint.pt", 4),
+]
 
 
-@pytest.mark.parametrize("script, kill_points", [("b3c_coda.py", KILL_POINTS),
-                                                 ("omiga_coda.py", [KILL_POINTS[0], KILL_POINTS[4]])])
+@pytest.mark.parametrize(
+    "script, kill_points", [("b3c_coda.py", KILL_POINTS), ("omiga_coda.py", [KILL_POINTS[0], KILL_POINTS[4]])]
+)
 def test_a_kill_after_any_write_then_resume_gives_the_uninterrupted_record(tiny_pp, tmp_path, script, kill_points):
     names = [f"killed_{file}_{count}" for file, count in kill_points]
-    killed = run_warm(script, [[tiny(tiny_pp, "--run-name", "straight"), None]] +
-                      [[tiny(tiny_pp, "--run-name", name), point] for name, point in zip(names, kill_points)], tmp_path)
+    killed = run_warm(
+        script,
+        [[tiny(tiny_pp, "--run-name", "straight"), None]]
+        + [[tiny(tiny_pp, "--run-name", name), point] for name, point in zip(names, kill_points)],
+        tmp_path,
+    )
     assert [code for code, _, _ in killed] == [0] + [137] * len(kill_points)
     # as sweep.py does: --resume where a checkpoint exists, else start again
-    resumed = run_warm(script, [[tiny(tiny_pp, "--run-name", name) + (
-        ["--resume"] if (tmp_path / "runs" / name / "checkpoint.pt").exists() else []), None] for name in names], tmp_path)
+    resumed = run_warm(
+        script,
+        [
+            [
+                tiny(tiny_pp, "--run-name", name)
+                + (["--resume"] if (tmp_path / "runs" / name / "checkpoint.pt").exists() else []),
+                None,
+            ]
+            for name in names
+        ],
+        tmp_path,
+    )
     assert [code for code, _, _ in resumed] == [0] * len(kill_points), resumed
     straight = losses_and_evaluations(tmp_path / "runs" / "straight" / "metrics.csv")
     assert [row["iteration"] for row in straight] == ["10", "20", "30", "40"]
@@ -75,9 +116,19 @@ def tensorboard_matches_metrics(run_dir):
     events = EventAccumulator(str(run_dir)).Reload()
     with open(run_dir / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
-    tags = {name: f"{'values' if name.startswith('q_') else 'losses'}/{name}" for name in rows[0]
-            if name not in ("iteration", "seconds", "eval_return_mean", "eval_return_std", "normalized_score",
-                            "iterations_per_second")}
+    tags = {
+        name: f"{'values' if name.startswith('q_') else 'losses'}/{name}"
+        for name in rows[0]
+        if name
+        not in (
+            "iteration",
+            "seconds",
+            "eval_return_mean",
+            "eval_return_std",
+            "normalized_score",
+            "iterations_per_second",
+        )
+    }
     tags |= {"eval_return_mean": "eval/return", "normalized_score": "eval/normalized_score"}
     for column, tag in tags.items():
         logged = [(e.step, e.value) for e in events.Scalars(tag)]
@@ -102,10 +153,10 @@ def wandb_records(path):
         if block - position % block < 7:  # a block's last bytes are padding
             position += block - position % block
             continue
-        _, length, kind = struct.unpack("<IHB", raw[position:position + 7])
+        _, length, kind = struct.unpack("<IHB", raw[position : position + 7])
         if length == 0 and kind == 0:
             break
-        pending, position = pending + raw[position + 7:position + 7 + length], position + 7 + length
+        pending, position = pending + raw[position + 7 : position + 7 + length], position + 7 + length
         if kind in (1, 4):
             records.append(wandb_internal_pb2.Record.FromString(pending))
             pending = b""
@@ -115,10 +166,18 @@ def wandb_records(path):
 def test_track_writes_a_wandb_run_with_the_config_and_every_row(tiny_pp, tmp_path):
     """--track under WANDB_MODE=offline: one W&B run named as the run folder, every argument in its config, and
     every row of metrics.csv in its history at its iteration. (--capture-video too: the final evaluation's mp4.)"""
-    result = subprocess.run([sys.executable, os.path.join(ROOT, "b3c_coda.py"),
-                             *tiny(tiny_pp, "--run-name", "w", "--track", "--capture-video")],
-                            cwd=tmp_path, capture_output=True, text=True, timeout=600,
-                            env=os.environ | {"WANDB_MODE": "offline", "WANDB_SILENT": "true"})
+    result = subprocess.run(
+        [
+            sys.executable,
+            os.path.join(ROOT, "b3c_coda.py"),
+            *tiny(tiny_pp, "--run-name", "w", "--track", "--capture-video"),
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=os.environ | {"WANDB_MODE": "offline", "WANDB_SILENT": "true"},
+    )
     assert result.returncode == 0, result.stderr
     run_dir = tmp_path / "runs" / "w"
     assert (run_dir / "videos" / "iteration_40.mp4").stat().st_size > 0  # the 50 frames of the first episode
@@ -128,8 +187,11 @@ def test_track_writes_a_wandb_run_with_the_config_and_every_row(tiny_pp, tmp_pat
     (run,) = [r.run for r in records if r.WhichOneof("record_type") == "run"]
     config = {item.key: json.loads(item.value_json) for item in run.config.update}
     assert run.display_name == "w" and run.project == "coda" and config["task"] == "pp-0.5" and config["track"]
-    history = [{item.key or "/".join(item.nested_key): json.loads(item.value_json) for item in r.history.item}
-               for r in records if r.WhichOneof("record_type") == "history"]
+    history = [
+        {item.key or "/".join(item.nested_key): json.loads(item.value_json) for item in r.history.item}
+        for r in records
+        if r.WhichOneof("record_type") == "history"
+    ]
     with open(run_dir / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     assert [h["_step"] for h in history] == [int(r["iteration"]) for r in rows]
@@ -139,8 +201,14 @@ def test_track_writes_a_wandb_run_with_the_config_and_every_row(tiny_pp, tmp_pat
 
 
 def train(*args, cwd, script="b3c_coda.py", **kw):
-    return subprocess.Popen([sys.executable, os.path.join(ROOT, script), *args, "--threads", "1"], cwd=cwd,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+    return subprocess.Popen(
+        [sys.executable, os.path.join(ROOT, script), *args, "--threads", "1"],
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kw,
+    )
 
 
 def holder_pid(lock_path, timeout=120):
@@ -179,9 +247,26 @@ def process_alive(pid):
 
 @pytest.mark.skipif(sys.platform != "linux", reason="PR_SET_PDEATHSIG is Linux's")
 def test_a_sigkilled_sweep_leaves_no_training_process(tiny_pp, tmp_path):
-    command = [sys.executable, os.path.join(ROOT, "sweep.py"), "--tasks", "pp-0.5", "--datasets", tiny_pp, "--variants",
-               "no-comm", "--seeds", "0", "--iterations", "1000000", "--eval-every", "500000", "--workdir", str(tmp_path),
-               "--results-dir", str(tmp_path / "results")]
+    command = [
+        sys.executable,
+        os.path.join(ROOT, "sweep.py"),
+        "--tasks",
+        "pp-0.5",
+        "--datasets",
+        tiny_pp,
+        "--variants",
+        "no-comm",
+        "--seeds",
+        "0",
+        "--iterations",
+        "1000000",
+        "--eval-every",
+        "500000",
+        "--workdir",
+        str(tmp_path),
+        "--results-dir",
+        str(tmp_path / "results"),
+    ]
     parent = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         pid = holder_pid(tmp_path / "runs" / "b3c__pp-0.5__pp-tiny.npz__0" / "run.lock")
@@ -199,15 +284,26 @@ def test_a_changed_argument_on_resume_is_refused_and_iterations_may_grow(tiny_pp
     short = tiny(tiny_pp, "--run-name", "r")
     short[short.index("--iterations") + 1] = "20"
     grown = tiny(tiny_pp, "--run-name", "r", "--resume")
-    first, refused, again, grew = run_warm("b3c_coda.py", [
-        [short, None], [grown + ["--seed", "1", "--learning-rate", "1e-3"], None], [tiny(tiny_pp, "--run-name", "r"), None],
-        [grown, None]], tmp_path)
+    first, refused, again, grew = run_warm(
+        "b3c_coda.py",
+        [
+            [short, None],
+            [grown + ["--seed", "1", "--learning-rate", "1e-3"], None],
+            [tiny(tiny_pp, "--run-name", "r"), None],
+            [grown, None],
+        ],
+        tmp_path,
+    )
     assert first[0] == 0 and grew[0] == 0
     assert refused[0] != 0 and "Traceback" not in refused[2]
-    assert "not the same run: --seed 1 (the run has 0); --learning-rate 0.001 (the run has 0.0005)" in refused[2]
+    assert "not the same run: --learning-rate 0.001 (the run has 0.0005); --seed 1 (the run has 0)" in refused[2]
     assert again[0] != 0 and "already holds a run" in again[2] and "--resume" in again[2]  # the earlier run is kept
-    assert [row["iteration"] for row in losses_and_evaluations(tmp_path / "runs" / "r" / "metrics.csv")] == \
-        ["10", "20", "30", "40"]
+    assert [row["iteration"] for row in losses_and_evaluations(tmp_path / "runs" / "r" / "metrics.csv")] == [
+        "10",
+        "20",
+        "30",
+        "40",
+    ]
 
 
 def test_a_resume_on_another_rollout_names_what_differs_the_cpus_and_the_way_on(tiny_pp, tmp_path):
@@ -220,9 +316,9 @@ def test_a_resume_on_another_rollout_names_what_differs_the_cpus_and_the_way_on(
     here_mean = checkpoint["dataset"]["return_mean"]
     checkpoint["dataset"]["return_mean"] = here_mean + 1.0
     torch.save(checkpoint, run_dir / "checkpoint.pt")
-    record = json.loads((run_dir / "run.json").read_text())
-    record["starts"][-1]["cpu"] = "Another CPU @ 1.00GHz"
-    (run_dir / "run.json").write_text(json.dumps(record))
+    run_record = json.loads((run_dir / "run.json").read_text())
+    run_record["starts"][-1]["cpu"] = "Another CPU @ 1.00GHz"
+    (run_dir / "run.json").write_text(json.dumps(run_record))
     code, _, err = run_warm("b3c_coda.py", [[tiny(tiny_pp, "--run-name", "r", "--resume"), None]], tmp_path)[0]
     assert code != 0 and "Traceback" not in err
     assert f"return_mean {here_mean} (the run's {here_mean + 1.0})" in err
@@ -241,39 +337,56 @@ def test_model_and_checkpoint_hold_only_plain_data(tiny_pp, tmp_path):
     assert np.isclose(dataset["return_mean"], data.card(data.load_npz(tiny_pp))["return_mean"])
 
 
-@pytest.mark.parametrize("module, kw, message", [
-    (b3c_coda, {"batch_size": 0}, "--batch-size 0: must be positive"),
-    (b3c_coda, {"learning_rate": 0.0}, "--learning-rate 0.0: must be positive"),
-    (b3c_coda, {"iterations": 0}, "--iterations 0: must be positive"),
-    (b3c_coda, {"eval_every": 0}, "--eval-every 0: must be positive"),
-    (b3c_coda, {"log_every": -1}, "--log-every -1: must be positive"),
-    (b3c_coda, {"eval_episodes": -2}, "--eval-episodes -2: must be positive (or 0"),
-    (b3c_coda, {"message_dim": 0}, "--message-dim 0: must be at least 1 with communication"),
-    (b3c_coda, {"heads": 3}, "--heads 3: must be at least 1 and divide --message-dim 8"),
-    (b3c_coda, {"alpha": -1.0}, "--alpha -1.0: must be non-negative"),
-    (b3c_coda, {"clip_m": -0.5}, "--clip-m -0.5: must be non-negative"),
-    (b3c_coda, {"task": "hop", "dataset": "e-m2"}, "--dataset e-m2 needs the 'm2' behaviour policy of 'hop'"),
-    (b3c_coda, {"task": "walker"}, "unknown task 'walker'"),
-    (b3c_coda, {"dataset": "expert"}, "unknown dataset 'expert'"),
-    (b3c_coda, {"dataset": "missing.npz"}, "--dataset missing.npz: no such file"),
-    (omiga_coda, {"alpha": 0.0}, "--alpha 0.0: must be positive"),
-    (omiga_coda, {"action_eps": 1e-9}, "--action-eps 1e-09: must lie in (0, 1)"),
-    (omiga_coda, {"heads": 3}, "--heads 3: must be at least 1 and divide --message-dim 8"),
-])
+@pytest.mark.parametrize(
+    "module, kw, message",
+    [
+        (b3c_coda, {"batch_size": 0}, "--batch-size 0: must be positive"),
+        (b3c_coda, {"learning_rate": 0.0}, "--learning-rate 0.0: must be positive"),
+        (b3c_coda, {"iterations": 0}, "--iterations 0: must be positive"),
+        (b3c_coda, {"eval_every": 0}, "--eval-every 0: must be positive"),
+        (b3c_coda, {"log_every": -1}, "--log-every -1: must be positive"),
+        (b3c_coda, {"eval_episodes": -2}, "--eval-episodes -2: must be positive (or 0"),
+        (b3c_coda, {"message_dim": 0}, "--message-dim 0: must be at least 1 with communication"),
+        (b3c_coda, {"heads": 3}, "--heads 3: must be at least 1 and divide --message-dim 8"),
+        (b3c_coda, {"alpha": -1.0}, "--alpha -1.0: must be non-negative"),
+        (b3c_coda, {"clip_m": -0.5}, "--clip-m -0.5: must be non-negative"),
+        (b3c_coda, {"task": "hop", "dataset": "e-m2"}, "--dataset e-m2 needs the 'm2' behaviour policy of 'hop'"),
+        (b3c_coda, {"task": "walker"}, "unknown task 'walker'"),
+        (b3c_coda, {"dataset": "expert"}, "unknown dataset 'expert'"),
+        (b3c_coda, {"dataset": "missing.npz"}, "--dataset missing.npz: no such file"),
+        (omiga_coda, {"alpha": 0.0}, "--alpha 0.0: must be positive"),
+        (omiga_coda, {"action_eps": 1e-9}, "--action-eps 1e-09: must lie in (0, 1)"),
+        (omiga_coda, {"heads": 3}, "--heads 3: must be at least 1 and divide --message-dim 8"),
+    ],
+)
 def test_each_bad_argument_is_named_with_what_is_allowed(module, kw, message):
-    problems = module.argument_problems(module.Args(**{"task": "hc-k1", "dataset": "e"} | kw))
-    assert len(problems) == 1 and problems[0].startswith(message), problems
-    assert module.argument_problems(module.Args(task="hc-k1", dataset="e")) == []
-    assert module.argument_problems(module.Args(task="hc-k1", dataset="e", comm=False, message_dim=0)) == []
+    def problems(**given):
+        args = module.Args(**{"task": "hc-k1", "dataset": "e"} | given)
+        try:
+            record.check_arguments(args, module.argument_problems(args))
+        except SystemExit as stop:
+            return [line.removeprefix("error: ") for line in str(stop.code).splitlines()]
+        return []
+
+    found = problems(**kw)
+    assert len(found) == 1 and found[0].startswith(message), found
+    assert problems() == [] and problems(comm=False, message_dim=0) == []
 
 
 def test_bad_arguments_stop_the_script_before_any_work(tmp_path):
-    result = subprocess.run([sys.executable, os.path.join(ROOT, "b3c_coda.py"), "--task", "hop", "--dataset", "e-m2",
-                             "--message-dim", "0"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [sys.executable, os.path.join(ROOT, "b3c_coda.py"), "--task", "hop", "--dataset", "e-m2", "--message-dim", "0"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     code, out, err = result.returncode, result.stdout, result.stderr
     assert code != 0 and "Traceback" not in err and not (tmp_path / "runs").exists()
-    assert err.splitlines() == ["error: --message-dim 0: must be at least 1 with communication (or use --no-comm)",
-                                next(line for line in err.splitlines() if line.startswith("error: --dataset e-m2 needs"))]
+    assert err.splitlines() == [
+        "error: --message-dim 0: must be at least 1 with communication (or use --no-comm)",
+        next(line for line in err.splitlines() if line.startswith("error: --dataset e-m2 needs")),
+    ]
     assert "building" not in err and out == ""
 
 
@@ -296,24 +409,35 @@ def test_files_are_data_not_code_and_bad_files_are_named(tiny_pp, tmp_path):
     (tmp_path / "runs" / "broken").mkdir(parents=True)
     (tmp_path / "runs" / "broken" / "checkpoint.pt").write_bytes(b"not a zip")
     model = tmp_path / "runs" / "m" / "model.pt"
-    evaluate = lambda path: [["--eval-only", str(path), "--eval-episodes", "1"], None]  # noqa: E731
-    trained, own, cut, resumed = run_warm("omiga_coda.py", [
-        [tiny(tiny_pp, "--run-name", "m"), None], evaluate(model), evaluate(damaged),
-        [tiny(tiny_pp, "--run-name", "broken", "--resume"), None]], tmp_path)
-    pickle, other, missed = run_warm("b3c_coda.py", [evaluate(crafted), evaluate(model), evaluate(missing)], tmp_path)
+    trained, resumed = run_warm(
+        "omiga_coda.py",
+        [[tiny(tiny_pp, "--run-name", "m"), None], [tiny(tiny_pp, "--run-name", "broken", "--resume"), None]],
+        tmp_path,
+    )
+    (other,) = run_warm("b3c_coda.py", [[tiny(tiny_pp, "--run-name", "m", "--resume"), None]], tmp_path)
+    pickle, own, cut, missed = run_warm(
+        "messages.py",
+        [[[str(path), "--eval-episodes", "1"], None] for path in (crafted, model, damaged, missing)],
+        tmp_path,
+    )
     assert pickle[0] != 0 and not victim.exists()  # refused without running what it holds
     assert pickle[2].startswith(f"{crafted}: not a readable model.pt") and len(pickle[2].strip().splitlines()) == 1
     assert trained[0] == 0 and own[0] == 0 and "return" in own[1]
-    assert other[0] != 0 and other[2].strip() == f"{model} was trained by omiga_coda.py: use it with omiga_coda.py"
+    checkpoint = os.path.join("runs", "m", "checkpoint.pt")
+    assert other[0] != 0 and other[2].strip() == f"{checkpoint} was trained by omiga_coda.py: use it with omiga_coda.py"
     assert missed[0] != 0 and missed[2].strip() == f"{missing}: no such file"
     assert cut[0] != 0 and cut[2].startswith(f"{damaged}: not a readable model.pt") and len(cut[2].splitlines()) == 1
     assert resumed[0] != 0 and resumed[2].startswith("runs/broken/checkpoint.pt: not a readable checkpoint.pt")
     assert len(resumed[2].splitlines()) == 1
 
 
-@pytest.mark.parametrize("rows, message", [(0, "holds no rows"), (50, "has no episode end (no row is terminated or "
-                                                                      "truncated), so no episode return to normalise "
-                                                                      "scores by")])
+@pytest.mark.parametrize(
+    "rows, message",
+    [
+        (0, "holds no rows"),
+        (50, "has no episode end (no row is terminated or truncated), so no episode return to normalise scores by"),
+    ],
+)
 def test_a_data_file_with_no_rows_or_no_episode_end_is_refused_in_one_line(tmp_path, rows, message):
     part = data.random_dataset("hc-k1", episodes=1, episode_length=60).rows(slice(0, rows))  # no episode ends yet
     path = str(tmp_path / "part.npz")
@@ -332,43 +456,63 @@ def test_a_damaged_file_of_the_users_own_is_not_called_a_cache(tmp_path):
 
 
 @pytest.fixture
-def record(tmp_path):
+def results_record(tmp_path):
     root = tmp_path / "results"
     write_run(root, "b3c__hc-k1__e__0", "hc-k1", "e", 0, [1, 2, 3, 4], False, iterations=40_000, eval_every=10_000)
     return root, root / "b3c__hc-k1__e__0" / "metrics.csv"
 
 
-def test_the_checked_record_is_read(record):
-    root, path = record
+def test_the_checked_record_is_read(results_record):
+    root, path = results_record
     assert [e[0] for e in results.read_metrics(str(path), 40_000, 10_000)] == [10_000, 20_000, 30_000, 40_000]
     assert results.read_runs(str(root))[0].complete
 
 
-@pytest.mark.parametrize("damage, message", [
-    (lambda lines: lines + [lines[-1]], "row 9 is at iteration 40000, not after the previous row's 40000"),
-    (lambda lines: lines[:-1] + [lines[-1][:7]], "cut mid-line"),
-    (lambda lines: lines[:4] + lines[6:], "row 4 evaluates at iteration 30000, where the protocol (--iterations "
-                                          "40000, --eval-every 10000) evaluates at 20000"),
-    (lambda lines: lines[:2] + [lines[2].replace(",1,", ",,")] + lines[3:], "has only some of the evaluation columns"),
-])
-def test_a_damaged_record_is_refused_naming_the_file_and_row(record, damage, message):
-    root, path = record
+@pytest.mark.parametrize(
+    "damage, message",
+    [
+        (lambda lines: lines + [lines[-1]], "row 9 is at iteration 40000, not after the previous row's 40000"),
+        (lambda lines: lines[:-1] + [lines[-1][:7]], "cut mid-line"),
+        (
+            lambda lines: lines[:4] + lines[6:],
+            "row 4 evaluates at iteration 30000, where the protocol (--iterations "
+            "40000, --eval-every 10000) evaluates at 20000",
+        ),
+        (
+            lambda lines: lines[:2] + [lines[2].replace(",1,", ",,")] + lines[3:],
+            "has only some of the evaluation columns",
+        ),
+    ],
+)
+def test_a_damaged_record_is_refused_naming_the_file_and_row(results_record, damage, message):
+    root, path = results_record
     lines = path.read_text().splitlines()
     damaged = damage(lines)
     path.write_text("\n".join(damaged) + ("" if message == "cut mid-line" else "\n"))
     with pytest.raises(ValueError, match=str(path)) as error:
         results.read_runs(str(root))
     assert message in str(error.value)
-    args = sweep.Args(algorithms=("b3c",), tasks=("hc-k1",), datasets=("e",), seeds=(0,), variants=("no-comm",),
-                      iterations=40_000, eval_every=10_000, results_dir=str(root), workdir=str(root.parent), dry_run=True)
+    args = sweep.Args(
+        algorithms=("b3c",),
+        tasks=("hc-k1",),
+        datasets=("e",),
+        seeds=(0,),
+        variants=("no-comm",),
+        iterations=40_000,
+        eval_every=10_000,
+        results_dir=str(root),
+        workdir=str(root.parent),
+        dry_run=True,
+    )
     with pytest.raises(SystemExit, match=message.split("(")[0]):
         sweep.main(args)
 
 
 def test_results_help_prints_help_and_writes_nothing(tmp_path):
     before = os.stat(os.path.join(ROOT, "RESULTS.md")).st_mtime_ns
-    result = subprocess.run([sys.executable, os.path.join(ROOT, "results.py"), "--help"], capture_output=True, text=True,
-                            timeout=120)
+    result = subprocess.run(
+        [sys.executable, os.path.join(ROOT, "results.py"), "--help"], capture_output=True, text=True, timeout=120
+    )
     assert result.returncode == 0 and "usage" in result.stdout.lower() and "--reps" in result.stdout
     assert os.stat(os.path.join(ROOT, "RESULTS.md")).st_mtime_ns == before
 
@@ -376,8 +520,26 @@ def test_results_help_prints_help_and_writes_nothing(tmp_path):
 @pytest.mark.parametrize("script", ["b3c_coda.py", "omiga_coda.py"])
 def test_a_run_that_builds_its_dataset_equals_the_run_that_reads_it_from_the_cache(tmp_path, monkeypatch, script):
     monkeypatch.setenv("CODA_DATA_DIR", str(tmp_path / "cache"))  # empty: the first run rolls the dataset out
-    argv = ["--task", "pp-0.5", "--dataset", "e", "--dataset-episodes", "40", "--iterations", "40", "--log-every",
-            "10", "--eval-every", "40", "--eval-episodes", "1", "--hidden", "32", "--threads", "1"]
+    argv = [
+        "--task",
+        "pp-0.5",
+        "--dataset",
+        "e",
+        "--dataset-episodes",
+        "40",
+        "--iterations",
+        "40",
+        "--log-every",
+        "10",
+        "--eval-every",
+        "40",
+        "--eval-episodes",
+        "1",
+        "--hidden",
+        "32",
+        "--threads",
+        "1",
+    ]
     jobs = [[argv + ["--run-name", name], None] for name in ("built", "cached")]
     assert [code for code, _, _ in run_warm(script, jobs, tmp_path)] == [0, 0]
     built, cached = (losses_and_evaluations(tmp_path / "runs" / name / "metrics.csv") for name in ("built", "cached"))

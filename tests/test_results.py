@@ -12,8 +12,22 @@ import pytest
 import results
 
 
-def write_run(root, name, task, dataset, seed, returns, comm, iterations=100_000, dataset_mean=1000.0, messages=None,
-              eval_every=None, alpha=None, script=None, cpu="AMD EPYC"):
+def write_run(
+    root,
+    name,
+    task,
+    dataset,
+    seed,
+    returns,
+    comm,
+    iterations=100_000,
+    dataset_mean=1000.0,
+    messages=None,
+    eval_every=None,
+    alpha=None,
+    script=None,
+    cpu="AMD EPYC",
+):
     """A run record as the training scripts and sweep.py write it: run.json, and metrics.csv with a row between
     evaluations, then the evaluation row; by default the returns are the run's evaluations from the first to
     the last."""
@@ -21,19 +35,56 @@ def write_run(root, name, task, dataset, seed, returns, comm, iterations=100_000
     folder.mkdir(parents=True)
     eval_every = eval_every or -(-iterations // len(returns))  # the last evaluation is at `iterations`
     script = script or ("omiga_coda.py" if name.startswith("omiga") else "b3c_coda.py")
-    args = {"task": task, "dataset": dataset, "comm": comm, "seed": seed, "iterations": iterations, "alpha": alpha,
-            "eval_every": eval_every, "obs_convention": "raw"}
-    dataset_card = {"episodes": 10, "transitions": 100, "return_mean": dataset_mean, "return_std": 300.0,
-                    "return_min": 0.0, "return_max": 2000.0, "cv": 0.3, "task": task, "dataset": dataset}
-    in_effect = {"alpha": alpha if alpha is not None else 4.0, "alpha_source": "given" if alpha is not None else
-                 "paper Table 2"}
-    (folder / "run.json").write_text(json.dumps({"script": script, "args": args, "in_effect": in_effect,
-                                                 "dataset": dataset_card, "starts": [{"iteration": 0, "cpu": cpu}],
-                                                 "finished": True}))
+    args = {
+        "task": task,
+        "dataset": dataset,
+        "comm": comm,
+        "seed": seed,
+        "iterations": iterations,
+        "alpha": alpha,
+        "eval_every": eval_every,
+        "obs_convention": "raw",
+    }
+    dataset_card = {
+        "episodes": 10,
+        "transitions": 100,
+        "return_mean": dataset_mean,
+        "return_std": 300.0,
+        "return_min": 0.0,
+        "return_max": 2000.0,
+        "cv": 0.3,
+        "task": task,
+        "dataset": dataset,
+    }
+    in_effect = {
+        "alpha": alpha if alpha is not None else 4.0,
+        "alpha_source": "given" if alpha is not None else "paper Table 2",
+    }
+    (folder / "run.json").write_text(
+        json.dumps(
+            {
+                "script": script,
+                "args": args,
+                "in_effect": in_effect,
+                "dataset": dataset_card,
+                "starts": [{"iteration": 0, "cpu": cpu}],
+                "finished": True,
+            }
+        )
+    )
     with open(folder / "metrics.csv", "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["iteration", "seconds", "critic_loss", "eval_return_mean", "eval_return_std", "normalized_score",
-                         "iterations_per_second"])
+        writer.writerow(
+            [
+                "iteration",
+                "seconds",
+                "critic_loss",
+                "eval_return_mean",
+                "eval_return_std",
+                "normalized_score",
+                "iterations_per_second",
+            ]
+        )
         for i, value in enumerate(returns, 1):
             at = min(i * eval_every, iterations)
             writer.writerow([at - eval_every // 2, 1.0, 0.5, "", "", "", 50.0])  # a row without an evaluation
@@ -47,8 +98,16 @@ def study(tmp_path):
     root = tmp_path / "results"
     for seed in range(3):
         write_run(root, f"b3c__hc-k1__e-m2__{seed}", "hc-k1", "e-m2", seed, [500, 900, 1000 + seed, 1100, 1200], False)
-        write_run(root, f"b3c_coda__hc-k1__e-m2__{seed}", "hc-k1", "e-m2", seed, [500, 2000, 3000, 3000, 3000 + 30 * seed],
-                  True, messages={"own": [3000.0, 5.0], "others-shuffled": [1500.0, 9.0], "others-mean": [2500.0, 7.0]})
+        write_run(
+            root,
+            f"b3c_coda__hc-k1__e-m2__{seed}",
+            "hc-k1",
+            "e-m2",
+            seed,
+            [500, 2000, 3000, 3000, 3000 + 30 * seed],
+            True,
+            messages={"own": [3000.0, 5.0], "others-shuffled": [1500.0, 9.0], "others-mean": [2500.0, 7.0]},
+        )
         write_run(root, f"b3c__hc-k1__e__{seed}", "hc-k1", "e", seed, [100, 200, 300], False)
         write_run(root, f"b3c_coda__hc-k1__e__{seed}", "hc-k1", "e", seed, [100, 200, 400], True)
     write_run(root, "b3c__hc-k1__m2__0__alpha8.0", "hc-k1", "m2", 0, [1, 2, 3], False, alpha=8.0)
@@ -76,19 +135,33 @@ def test_report_tables_and_aggregates(study):
     assert "Unfinished: b3c_coda__hc-k1__e-m1__0 (20,000 iterations)" in text
     row = next(line for line in text.splitlines() if line.startswith("| hc-k1 e-m1 |"))  # a cut-off run: not run
     assert row.startswith("| hc-k1 e-m1 | - | not run | 2112.3 +- 72.5 | not run |")
-    assert sum(line.startswith("| ") and " +- " in line for line in text.split("## Table 1: returns")[1]
-               .split("## Table 1: normalised")[0].splitlines()) == 33  # every case of the paper's Table 1
+    assert (
+        sum(
+            line.startswith("| ") and " +- " in line
+            for line in text.split("## Table 1: returns")[1].split("## Table 1: normalised")[0].splitlines()
+        )
+        == 33
+    )  # every case of the paper's Table 1
     assert "| tier1 | 6/24 | B3C hc-k1 e-m2 | B3C hc-k1 e-m1 (0/6), " in text  # per-suite progress
     assert "| tier2 | 6/24 | B3C hc-k1 e | B3C hc e (0/6), " in text
     assert "| B3C | hc-k1 m2 | alpha8.0 |" in text
     claims = text.split("## The paper's claims")[1].split("## Protocol")[0]
-    assert "| Under partial observability communication improves B3C (Sec. 4.2, 4.3.1, Fig. 4) | P(X+CODA > X) = 1.000 " \
-           "[1.000, 1.000]; X+CODA wins 6 of 6 same-seed pairs | 2 x 3 | open: 2 of 21 cases run; so far " \
-           "reproduced (a clear gain) |" in claims
-    assert f"| B3C | hc-k1 e-m2 | {(3300 + 1) / 3:.1f} +- 0.3 (3) | {mean:.1f} +- {std:.1f} (3) | 1102.8 / 3320.6 |" in readme
+    assert (
+        "| Under partial observability communication improves B3C (Sec. 4.2, 4.3.1, Fig. 4) | P(X+CODA > X) = 1.000 "
+        "[1.000, 1.000]; X+CODA wins 6 of 6 same-seed pairs | 2 x 3 | open: 2 of 21 cases run; so far "
+        "reproduced (a clear gain) |" in claims
+    )
+    assert (
+        f"| B3C | hc-k1 e-m2 | {(3300 + 1) / 3:.1f} +- 0.3 (3) | {mean:.1f} +- {std:.1f} (3) | 1102.8 / 3320.6 |"
+        in readme
+    )
     assert "wins 6 of the 6 same-seed pairs" in readme
-    for figure in ("learning_curves.png", "figure4_normalised_scores.png", "figure5_gain_against_cv.png",
-                   "figure3_alpha.png"):
+    for figure in (
+        "learning_curves.png",
+        "figure4_normalised_scores.png",
+        "figure5_gain_against_cv.png",
+        "figure3_alpha.png",
+    ):
         assert f"(results/figures/{figure})" in text and (study / "figures" / figure).exists()
 
 
@@ -96,11 +169,26 @@ def test_a_rerun_is_reported_beside_its_run_and_not_pooled(study):
     """A rerun (results/reruns/) of seed 0 with the fair ablations: its own row in the message table and its score
     beside the committed run's, while Table 1 keeps the three committed seeds."""
     before, _, _ = results.report(str(study), reps=100)
-    write_run(study / "reruns", "b3c_coda__hc-k1__e-m2__0__rerun", "hc-k1", "e-m2", 0, [500, 2000, 2900, 2900, 2900],
-              True, messages={"own": [2900.0, 5.0], "others-shuffled": [2800.0, 9.0], "others-mean": [2850.0, 7.0],
-                              "self-only": [1000.0, 3.0]})
+    write_run(
+        study / "reruns",
+        "b3c_coda__hc-k1__e-m2__0__rerun",
+        "hc-k1",
+        "e-m2",
+        0,
+        [500, 2000, 2900, 2900, 2900],
+        True,
+        messages={
+            "own": [2900.0, 5.0],
+            "others-shuffled": [2800.0, 9.0],
+            "others-mean": [2850.0, 7.0],
+            "self-only": [1000.0, 3.0],
+        },
+    )
     text, _, _ = results.report(str(study), reps=100)
-    table_1 = lambda t: t.split("## Table 1: returns")[1].split("## Aggregates")[0]  # noqa: E731
+
+    def table_1(t):
+        return t.split("## Table 1: returns")[1].split("## Aggregates")[0]
+
     assert table_1(text) == table_1(before)
     assert "| b3c_coda__hc-k1__e-m2__0__rerun | partial | 1100.0 | 2900.0 | 2800.0 | 2850.0 | 1000.0 | - | - |" in text
     assert "| b3c_coda__hc-k1__e-m2__0__rerun | 3000.0 | 2900.0 |" in text
@@ -108,46 +196,122 @@ def test_a_rerun_is_reported_beside_its_run_and_not_pooled(study):
 
 
 def test_a_parked_run_shows_its_evaluations_so_far_and_no_score(study):
-    write_run(study / "b3c__hc-k1__e-m2__0__iterations1000000", "in_progress", "hc-k1", "e-m2", 0, [1500.0, 1600.0],
-              False, iterations=1_000_000, eval_every=50_000)
+    write_run(
+        study / "b3c__hc-k1__e-m2__0__iterations1000000",
+        "in_progress",
+        "hc-k1",
+        "e-m2",
+        0,
+        [1500.0, 1600.0],
+        False,
+        iterations=1_000_000,
+        eval_every=50_000,
+    )
     text, _, _ = results.report(str(study), reps=100)
     assert "- b3c__hc-k1__e-m2__0__iterations1000000: 1500.0 at 50,000, 1600.0 at 100,000" in text
     assert "No 1e6 run has finished yet" in text and "| headline-1e6 | 0/3 |" in text
     # drawn beside the case's 1e5 runs as far as it went
-    assert "Dashed: a parked 1e6 run's evaluations so far; dotted: the same case at 1e5; a paler line is a rerun." in text
+    assert (
+        "Dashed: a parked 1e6 run's evaluations so far; dotted: the same case at 1e5; a paler line is a rerun." in text
+    )
     assert "(results/figures/long_runs.png)" in text and (study / "figures" / "long_runs.png").exists()
-    assert "| b3c__hc-k1__e-m2__0__iterations1000000 | AMD EPYC | 1000.0 / 2000.0 | unfinished: 1600.0 at 100,000 |" in text
+    assert (
+        "| b3c__hc-k1__e-m2__0__iterations1000000 | AMD EPYC | 1000.0 / 2000.0 | unfinished: 1600.0 at 100,000 |"
+        in text
+    )
 
 
 def test_the_1e6_runs_name_the_rollout_each_trained_on(study):
     returns = [1000.0 + 100 * i for i in range(20)]
-    write_run(study / "b3c__hc-k1__e-m2__0__iterations1000000", "in_progress", "hc-k1", "e-m2", 0, [1500.0], False,
-              iterations=1_000_000, eval_every=50_000, dataset_mean=1010.0)
-    write_run(study, "b3c_coda__hc-k1__e-m2__0__iterations1000000", "hc-k1", "e-m2", 0, returns, True,
-              iterations=1_000_000, eval_every=50_000, cpu="Intel Xeon")
-    write_run(study / "reruns" / "b3c_coda__hc-k1__e-m2__0__iterations1000000__rerun", "in_progress", "hc-k1", "e-m2",
-              0, [1400.0, 1450.0], True, iterations=1_000_000, eval_every=50_000, dataset_mean=1010.0)
+    write_run(
+        study / "b3c__hc-k1__e-m2__0__iterations1000000",
+        "in_progress",
+        "hc-k1",
+        "e-m2",
+        0,
+        [1500.0],
+        False,
+        iterations=1_000_000,
+        eval_every=50_000,
+        dataset_mean=1010.0,
+    )
+    write_run(
+        study,
+        "b3c_coda__hc-k1__e-m2__0__iterations1000000",
+        "hc-k1",
+        "e-m2",
+        0,
+        returns,
+        True,
+        iterations=1_000_000,
+        eval_every=50_000,
+        cpu="Intel Xeon",
+    )
+    write_run(
+        study / "reruns" / "b3c_coda__hc-k1__e-m2__0__iterations1000000__rerun",
+        "in_progress",
+        "hc-k1",
+        "e-m2",
+        0,
+        [1400.0, 1450.0],
+        True,
+        iterations=1_000_000,
+        eval_every=50_000,
+        dataset_mean=1010.0,
+    )
     text, _, _ = results.report(str(study), reps=100)
     section = text.split("## The paper's protocol: 1e6 iterations")[1].split("\n## ")[0]
     assert "No 1e6 run has finished yet" not in section
     assert "Solid: 1e6 iterations, evaluated every 5e4; dashed: a parked 1e6 run's evaluations so far" in section
-    assert ("| b3c__hc-k1__e-m2__0__iterations1000000 | AMD EPYC | 1010.0 / 2000.0 | unfinished: 1500.0 at 50,000 |\n"
-            "| b3c_coda__hc-k1__e-m2__0__iterations1000000 | Intel Xeon | 1000.0 / 2000.0 | 2800.0 |\n"
-            "| b3c_coda__hc-k1__e-m2__0__iterations1000000__rerun | AMD EPYC | 1010.0 / 2000.0 | unfinished: 1450.0 at "
-            "100,000 |") in section
+    assert (
+        "| b3c__hc-k1__e-m2__0__iterations1000000 | AMD EPYC | 1010.0 / 2000.0 | unfinished: 1500.0 at 50,000 |\n"
+        "| b3c_coda__hc-k1__e-m2__0__iterations1000000 | Intel Xeon | 1000.0 / 2000.0 | 2800.0 |\n"
+        "| b3c_coda__hc-k1__e-m2__0__iterations1000000__rerun | AMD EPYC | 1010.0 / 2000.0 | unfinished: 1450.0 at "
+        "100,000 |"
+    ) in section
     assert "- b3c_coda__hc-k1__e-m2__0__iterations1000000__rerun: 1400.0 at 50,000, 1450.0 at 100,000" in text
 
 
 def test_runs_on_different_rollouts_are_not_set_side_by_side_as_a_pair(study):
     """A +CODA run whose same-seed run without communication trained on another CPU's rollout: the message table
     gives it no X, and the other-settings row names both datasets' means."""
-    write_run(study, "b3c__hc-k1__e-m2__0__iterations1000000", "hc-k1", "e-m2", 0, [1000.0] * 20, False,
-              iterations=1_000_000, eval_every=50_000, dataset_mean=1010.0)
-    write_run(study, "b3c_coda__hc-k1__e-m2__0__iterations1000000", "hc-k1", "e-m2", 0, [2000.0] * 20, True,
-              iterations=1_000_000, eval_every=50_000, messages={"own": [2000.0, 5.0]})
-    write_run(study / "reruns", "b3c_coda__hc-k1__e-m2__0__iterations1000000__rerun", "hc-k1", "e-m2", 0,
-              [3000.0] * 20, True, iterations=1_000_000, eval_every=50_000, dataset_mean=1010.0,
-              messages={"own": [3000.0, 5.0]})
+    write_run(
+        study,
+        "b3c__hc-k1__e-m2__0__iterations1000000",
+        "hc-k1",
+        "e-m2",
+        0,
+        [1000.0] * 20,
+        False,
+        iterations=1_000_000,
+        eval_every=50_000,
+        dataset_mean=1010.0,
+    )
+    write_run(
+        study,
+        "b3c_coda__hc-k1__e-m2__0__iterations1000000",
+        "hc-k1",
+        "e-m2",
+        0,
+        [2000.0] * 20,
+        True,
+        iterations=1_000_000,
+        eval_every=50_000,
+        messages={"own": [2000.0, 5.0]},
+    )
+    write_run(
+        study / "reruns",
+        "b3c_coda__hc-k1__e-m2__0__iterations1000000__rerun",
+        "hc-k1",
+        "e-m2",
+        0,
+        [3000.0] * 20,
+        True,
+        iterations=1_000_000,
+        eval_every=50_000,
+        dataset_mean=1010.0,
+        messages={"own": [3000.0, 5.0]},
+    )
     text, _, _ = results.report(str(study), reps=100)
     assert "| b3c_coda__hc-k1__e-m2__0__iterations1000000 | partial | - | 2000.0 |" in text
     assert "| b3c_coda__hc-k1__e-m2__0__iterations1000000__rerun | partial | 1000.0 | 3000.0 |" in text
@@ -188,8 +352,16 @@ def test_a_row_whose_runs_saw_different_rollouts_lists_each_dataset(study):
 
 def test_a_rerun_stands_beside_its_committed_run_with_both_datasets(study):
     """A rerun on another CPU's rollout: its row gives both scores and both datasets' means; it is not pooled."""
-    write_run(study / "reruns", "b3c_coda__hc-k1__e-m2__0__rerun", "hc-k1", "e-m2", 0, [3300, 3300, 3300], True,
-              dataset_mean=1012.5)
+    write_run(
+        study / "reruns",
+        "b3c_coda__hc-k1__e-m2__0__rerun",
+        "hc-k1",
+        "e-m2",
+        0,
+        [3300, 3300, 3300],
+        True,
+        dataset_mean=1012.5,
+    )
     text, _, _ = results.report(str(study), reps=100)
     assert "| b3c_coda__hc-k1__e-m2__0__rerun | 3000.0 | 3300.0 | 1000.0 / 1012.5 |" in text
     assert "| hc-k1 e-m2 | 1000.0 / 2000.0 |" in text and "| 3010.0 +- 10.0 (3) |" in text  # Table 1 without it
@@ -203,9 +375,11 @@ def test_the_omiga_count_claim_reads_the_papers_table_the_same_way_and_waits_for
             write_run(tmp_path, f"omiga__{task}__{dataset}__0", task, dataset, 0, [100, 200, 300], False)
             write_run(tmp_path, f"omiga_coda__{task}__{dataset}__0", task, dataset, 0, [100, 200, 400], True)
     text, _, _ = results.report(str(tmp_path), reps=100)
-    assert "| ahead in 12, behind in 0 of 12 cases (mean over seeds); the paper's Table 1 read the same way: ahead in " \
-           "7, behind in 5; the sign of the gain agrees with the paper's in 7 of the 12 | 12 x 1 | open: 12 of the 12 " \
-           "cases have fewer than the paper's three seeds |" in text
+    assert (
+        "| ahead in 12, behind in 0 of 12 cases (mean over seeds); the paper's Table 1 read the same way: ahead in "
+        "7, behind in 5; the sign of the gain agrees with the paper's in 7 of the 12 | 12 x 1 | open: 12 of the 12 "
+        "cases have fewer than the paper's three seeds |" in text
+    )
 
 
 def test_the_same_results_give_the_same_bytes(study):
@@ -243,10 +417,12 @@ def test_each_algorithm_page_shows_what_results_holds():
 
 def test_the_report_runs_without_torch_or_mujoco(study):
     """results.py reads records only: it never imports the training code, torch or MuJoCo."""
-    code = (f"import sys; sys.path.insert(0, {os.path.dirname(results.RESULTS)!r}); import results; "
-            f"results.report({str(study)!r}, reps=50); "
-            "print(sorted(m for m in ('torch', 'mujoco', 'gymnasium', 'b3c_coda', 'omiga_coda', 'envs', 'data') "
-            "if m in sys.modules))")
+    code = (
+        f"import sys; sys.path.insert(0, {os.path.dirname(results.RESULTS)!r}); import results; "
+        f"results.report({str(study)!r}, reps=50); "
+        "print(sorted(m for m in ('torch', 'mujoco', 'gymnasium', 'b3c_coda', 'omiga_coda', 'envs', 'data') "
+        "if m in sys.modules))"
+    )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0 and result.stdout.strip() == "[]", result.stdout + result.stderr
 
@@ -268,11 +444,13 @@ def test_cases_with_one_seed_do_not_take_the_interval_from_cases_with_three(stud
         write_run(study, f"b3c_coda__{task}__{dataset}__0", task, dataset, 0, [100, 200, 400], True)
     table = results.by_case(results.read_runs(str(study)))
     improvement = results.improvements(table, 100)
-    assert "| partial, X = B3C | 1.000 [1.000, 1.000] | 2 x 3 (of 9 cases run) | 13 of 13 |" in \
-        results.aggregates(table, 100, improvement)
+    assert "| partial, X = B3C | 1.000 [1.000, 1.000] | 2 x 3 (of 9 cases run) | 13 of 13 |" in results.aggregates(
+        table, 100, improvement
+    )
     text, _, _ = results.report(str(study), reps=100)
-    assert "same-seed pairs | 2 x 3 (of 9 cases run) | open: 9 of 21 cases run; so far reproduced (a clear gain) |" \
-        in text
+    assert (
+        "same-seed pairs | 2 x 3 (of 9 cases run) | open: 9 of 21 cases run; so far reproduced (a clear gain) |" in text
+    )
 
 
 def test_interval_verdict_names_what_the_interval_measures():
@@ -281,10 +459,17 @@ def test_interval_verdict_names_what_the_interval_measures():
     assert results.interval_verdict({"lo": 0.1, "hi": 0.4}, 0.5, 3, 3, False) == "not reproduced (a clear loss)"
     assert results.interval_verdict({"lo": 0.3, "hi": 0.7}, 0.5, 3, 3, False) == "reproduced (no clear effect)"
     correlation = {"lo": 0.02, "hi": 0.96}
-    assert results.interval_verdict(correlation, 0.0, 12, 18, True, effect="correlation") == \
-        "open: 12 of 18 cases run; so far reproduced (a clear positive correlation)"
-    assert results.interval_verdict({"lo": -0.3, "hi": 0.8}, 0.0, 18, 18, True, effect="correlation") == \
-        "not reproduced (no clear correlation)"
+    assert (
+        results.interval_verdict(correlation, 0.0, 12, 18, True, effect="correlation")
+        == "open: 12 of 18 cases run; so far reproduced (a clear positive correlation)"
+    )
+    assert (
+        results.interval_verdict({"lo": -0.3, "hi": 0.8}, 0.0, 18, 18, True, effect="correlation")
+        == "not reproduced (no clear correlation)"
+    )
     # every case run, but not every case on the paper's three seeds: still open
-    assert results.interval_verdict({"lo": -0.3, "hi": 0.8}, 0.0, 18, 18, True, effect="correlation", few_seeds=12) == \
-        "open: 12 of the 18 cases have fewer than the paper's three seeds; so far not reproduced (no clear correlation)"
+    assert (
+        results.interval_verdict({"lo": -0.3, "hi": 0.8}, 0.0, 18, 18, True, effect="correlation", few_seeds=12)
+        == "open: 12 of the 18 cases have fewer than the paper's three seeds; "
+        "so far not reproduced (no clear correlation)"
+    )

@@ -22,7 +22,8 @@ def test_every_suite_compares_like_with_like():
         variants = {}
         for s in specs:
             variants.setdefault((s.algorithm, s.task, s.dataset, s.alpha, s.obs_convention, s.iterations), set()).add(
-                (s.comm, s.seed))
+                (s.comm, s.seed)
+            )
         for case, runs in variants.items():
             seeds = {seed for _, seed in runs}
             assert runs == {(comm, seed) for comm in (True, False) for seed in seeds}, (name, case)
@@ -63,24 +64,50 @@ def test_the_study_suites_cover_the_cases_the_paper_claims_about():
         if s.algorithm == "omiga":
             seeds.setdefault((s.task, s.dataset), set()).add(s.seed)
     assert seeds == {case: {0, 1, 2} for case in full}  # the paper's three seeds on every case of the OMIGA claims
-    b3c = {(s.task, s.dataset) for name in ("tier1", "tier2", "tier3", "b3c-partial") for s in sweep.suite(name)
-           if s.algorithm == "b3c" and s.task not in results.FULLY_OBSERVABLE + ("pp-0.5",)}
+    b3c = {
+        (s.task, s.dataset)
+        for name in ("tier1", "tier2", "tier3", "b3c-partial")
+        for s in sweep.suite(name)
+        if s.algorithm == "b3c" and s.task not in results.FULLY_OBSERVABLE + ("pp-0.5",)
+    }
     assert b3c == partial  # every partially observable MuJoCo case of Table 1
     # every cell of Table 1, at the protocol's settings: both algorithms, both variants, the paper's three seeds
-    cells = {(s.algorithm, s.comm, s.task, s.dataset, s.seed) for name in sweep.SUITES for s in sweep.suite(name)
-             if not s.rerun and s.alpha is None and s.obs_convention == "raw" and s.iterations is None}
-    assert cells == {(a, comm, t, d, seed) for t, d in results.PAPER_TABLE_1 for a in ("b3c", "omiga")
-                     for comm in (True, False) for seed in (0, 1, 2)}
+    cells = {
+        (s.algorithm, s.comm, s.task, s.dataset, s.seed)
+        for name in sweep.SUITES
+        for s in sweep.suite(name)
+        if not s.rerun and s.alpha is None and s.obs_convention == "raw" and s.iterations is None
+    }
+    assert cells == {
+        (a, comm, t, d, seed)
+        for t, d in results.PAPER_TABLE_1
+        for a in ("b3c", "omiga")
+        for comm in (True, False)
+        for seed in (0, 1, 2)
+    }
     long = sweep.suite("headline-1e6")
-    assert [s.name for s in long] == ["b3c_coda__hc-k1__e-m2__0__iterations1000000",
-                                      "b3c__hc-k1__e-m2__0__iterations1000000",
-                                      "b3c_coda__hc-k1__e-m2__0__iterations1000000__rerun"]
+    assert [s.name for s in long] == [
+        "b3c_coda__hc-k1__e-m2__0__iterations1000000",
+        "b3c__hc-k1__e-m2__0__iterations1000000",
+        "b3c_coda__hc-k1__e-m2__0__iterations1000000__rerun",
+    ]
     assert "1000000" in long[0].command(100_000, 10_000) and "50000" in long[0].command(100_000, 10_000)
 
 
 def sweep_args(tmp_path, dataset, task="hc-k1", **kw):
-    return sweep.Args(algorithms=("b3c",), tasks=(task,), datasets=(dataset,), seeds=(0,), iterations=40,
-                      eval_every=20, eval_episodes=2, workers=2, results_dir=str(tmp_path / "results"), workdir=str(tmp_path), **kw)
+    return sweep.Args(
+        algorithms=("b3c",),
+        tasks=(task,),
+        datasets=(dataset,),
+        seeds=(0,),
+        iterations=40,
+        eval_every=20,
+        eval_episodes=2,
+        workers=2,
+        results_dir=str(tmp_path / "results"),
+        workdir=str(tmp_path),
+        **kw,
+    )
 
 
 def test_local_sweep_collects_skips_and_resumes(tiny_pp, tmp_path, capsys):
@@ -93,8 +120,10 @@ def test_local_sweep_collects_skips_and_resumes(tiny_pp, tmp_path, capsys):
     assert "resumed" in open(tmp_path / "logs" / f"{spec.name}.log").read()
     for name in ("b3c_coda__pp-0.5__pp-tiny.npz__0", "b3c__pp-0.5__pp-tiny.npz__0"):
         folder = tmp_path / "results" / name
-        assert sorted(os.listdir(folder)) == sorted(["args.md", "dataset.json", "metrics.csv", "run.json"] +
-                                                    (["actor.pt", "messages.json"] if "coda" in name else []))
+        assert sorted(os.listdir(folder)) == sorted(
+            ["args.md", "dataset.json", "metrics.csv", "run.json"]
+            + (["actor.pt", "messages.json"] if "coda" in name else [])
+        )
     coda = tmp_path / "results" / "b3c_coda__pp-0.5__pp-tiny.npz__0"
     messages = json.load(open(coda / "messages.json"))
     assert set(messages) == {"actor", "episodes", *sweep.ABLATIONS} and messages["episodes"] == 2
@@ -120,19 +149,57 @@ def test_submitit_local_executor_runs_the_same_grid(tiny_pp, tmp_path):
     """The path a Slurm launch takes (a submitit job array), on submitit's local executor; in its own process,
     since submitit's logging holds on to the streams it was imported with."""
     pytest.importorskip("submitit")
-    result = subprocess.run([sys.executable, os.path.join(ROOT, "sweep.py"), "--tasks", "pp-0.5", "--datasets", tiny_pp,
-                             "--variants", "no-comm", "--seeds", "0", "--iterations", "40", "--eval-every", "20",
-                             "--eval-episodes", "1", "--launcher", "submitit-local", "--workdir", str(tmp_path),
-                             "--results-dir", str(tmp_path / "results")], capture_output=True, text=True, timeout=600)
+    result = subprocess.run(
+        [
+            sys.executable,
+            os.path.join(ROOT, "sweep.py"),
+            "--tasks",
+            "pp-0.5",
+            "--datasets",
+            tiny_pp,
+            "--variants",
+            "no-comm",
+            "--seeds",
+            "0",
+            "--iterations",
+            "40",
+            "--eval-every",
+            "20",
+            "--eval-episodes",
+            "1",
+            "--launcher",
+            "submitit-local",
+            "--workdir",
+            str(tmp_path),
+            "--results-dir",
+            str(tmp_path / "results"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert result.returncode == 0, result.stdout + result.stderr
     assert "b3c__pp-0.5__pp-tiny.npz__0: score" in result.stdout
     assert (tmp_path / "results" / "b3c__pp-0.5__pp-tiny.npz__0" / "metrics.csv").exists()
 
 
 def test_dry_run_lists_states(tmp_path):
-    result = subprocess.run([sys.executable, os.path.join(ROOT, "sweep.py"), "--suite", "tier2", "--dry-run",
-                             "--workdir", str(tmp_path), "--results-dir", str(tmp_path / "results")],
-                            capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [
+            sys.executable,
+            os.path.join(ROOT, "sweep.py"),
+            "--suite",
+            "tier2",
+            "--dry-run",
+            "--workdir",
+            str(tmp_path),
+            "--results-dir",
+            str(tmp_path / "results"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert result.returncode == 0 and "todo  omiga_coda__hop__mr__2" in result.stdout and "0/24 done" in result.stdout
 
 
@@ -152,8 +219,17 @@ def test_a_parked_run_resumes_on_a_fresh_workdir(tiny_pp, tmp_path, capsys):
     first, second, results_dir = tmp_path / "first", tmp_path / "second", tmp_path / "results"
     first.mkdir()
     subprocess.run(spec.command(20, 20, eval_episodes=2), cwd=first, check=True, capture_output=True)
-    grid = dict(algorithms=("b3c",), tasks=("pp-0.5",), datasets=(tiny_pp,), seeds=(0,), variants=("no-comm",),
-                iterations=40, eval_every=20, eval_episodes=2, results_dir=str(results_dir))
+    grid = dict(
+        algorithms=("b3c",),
+        tasks=("pp-0.5",),
+        datasets=(tiny_pp,),
+        seeds=(0,),
+        variants=("no-comm",),
+        iterations=40,
+        eval_every=20,
+        eval_episodes=2,
+        results_dir=str(results_dir),
+    )
     assert sweep.main(sweep.Args(**grid, workdir=str(first), park=True)) == 0
     assert "parked 1 runs" in capsys.readouterr().out
     cpu = json.loads((results_dir / spec.name / "in_progress" / "run.json").read_text())["starts"][-1]["cpu"]
@@ -164,5 +240,8 @@ def test_a_parked_run_resumes_on_a_fresh_workdir(tiny_pp, tmp_path, capsys):
     straight = tmp_path / "straight"
     straight.mkdir()
     subprocess.run(spec.command(40, 20, eval_episodes=2), cwd=straight, check=True, capture_output=True)
-    strip = lambda path: [row.split(",")[:1] + row.split(",")[2:-1] for row in path.read_text().splitlines()]  # noqa: E731
+
+    def strip(path):
+        return [row.split(",")[:1] + row.split(",")[2:-1] for row in path.read_text().splitlines()]
+
     assert strip(results_dir / spec.name / "metrics.csv") == strip(straight / "runs" / spec.name / "metrics.csv")

@@ -1,0 +1,112 @@
+"""messages.py: the message ablation replaces what the agents hear and nothing else, Eq. 5 written out is the
+communication module, and a saved actor of either script evaluates from the command line to what its run
+evaluated."""
+
+import os
+
+import pytest
+import torch
+
+
+import b3c_coda
+import messages
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def received(actor, obs, ablation, seed=0):
+    """What the policy layer gets from the communication module under a message ablation."""
+    got = []
+    handle = actor.policy_layer.register_forward_pre_hook(
+        lambda module, inputs: got.append(inputs[0][..., -8:])
+    )  # [e, m]
+    hook = messages.replace_received_messages(actor, ablation, torch.Generator().manual_seed(seed))
+    actor.act(obs)
+    handle.remove()
+    if hook is not None:
+        hook.remove()
+    return got[0]
+
+
+@pytest.fixture
+def actor_and_obs():
+    torch.manual_seed(0)
+    return b3c_coda.Actor(n_agents=3, obs_dim=4, act_dim=2, hidden=16, comm=True), torch.randn(5, 3, 4)
+
+
+def test_attention_written_out_is_the_communication_module(actor_and_obs):
+    actor, obs = actor_and_obs
+    e = actor.encoder(torch.cat([obs, actor.agent_ids.expand(5, -1, -1)], -1))
+    c = actor.comm.message(e)
+    heard = c[:, None].expand(-1, 3, -1, -1)  # every agent hears every agent's own message
+    torch.testing.assert_close(messages.attend(actor.comm, c, heard)[0], actor.comm(e))
+    heads = b3c_coda.Communication(16, 8, heads=2)
+    c = heads.message(e)
+    torch.testing.assert_close(messages.attend(heads, c, c[:, None].expand(-1, 3, -1, -1))[0], heads(e))
+
+
+def test_others_shuffled_keeps_the_own_message_and_borrows_the_others_from_another_environment(actor_and_obs):
+    """With two environments the only derangement swaps them: agent i in environment 0 hears its own message and
+    the others' of environment 1, which is what it would receive with the others' observations of environment 1."""
+    actor, obs = actor_and_obs
+    obs = obs[:2]
+    got = received(actor, obs, "others-shuffled")
+    for i in range(3):
+        mixed = obs[[1, 0]].clone()
+        mixed[0, i] = obs[0, i]  # agent i keeps its observation; the others' come from environment 1
+        torch.testing.assert_close(got[0, i], received(actor, mixed, "own")[0, i])
+    assert not torch.allclose(got, received(actor, obs, "output-shuffled"))  # the old ablation also moved c^i
+
+
+def test_a_derangement_moves_every_environment():
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(50):
+        order = messages.derangement(5, generator, "cpu")
+        assert sorted(order.tolist()) == list(range(5)) and (order != torch.arange(5)).all()
+
+
+def test_others_mean_and_self_only(actor_and_obs):
+    actor, obs = actor_and_obs
+    e = actor.encoder(torch.cat([obs, actor.agent_ids.expand(5, -1, -1)], -1))
+    c = actor.comm.message(e)
+    heard = c.mean(0, keepdim=True).expand_as(c)[:, None].repeat(1, 3, 1, 1)
+    for i in range(3):
+        heard[:, i, i] = c[:, i]
+    torch.testing.assert_close(received(actor, obs, "others-mean"), messages.attend(actor.comm, c, heard)[0])
+    obs = obs.clone().requires_grad_(True)
+    hook = messages.replace_received_messages(actor, "self-only", torch.Generator())
+    actor.act(obs)[:, 1].sum().backward()  # agent 1's action, with no one to listen to
+    hook.remove()
+    assert obs.grad[:, [0, 2]].abs().sum() == 0 and obs.grad[:, 1].abs().sum() > 0
+    W_v = actor.comm.query_key_value.weight.split(8)[2]
+    torch.testing.assert_close(received(actor, obs.detach(), "self-only"), actor.comm.norm(c + c @ W_v.T))
+
+
+def test_whole_output_ablations_and_their_refusals(actor_and_obs):
+    actor, obs = actor_and_obs
+    own = received(actor, obs, "own")
+    shuffled = received(actor, obs, "output-shuffled")
+    assert sorted(map(tuple, shuffled.reshape(5, -1).tolist())) == sorted(map(tuple, own.reshape(5, -1).tolist()))
+    torch.testing.assert_close(received(actor, obs, "output-mean"), own.mean(0, keepdim=True).expand_as(own))
+    torch.testing.assert_close(received(actor, obs, "own"), own)  # the hooks are gone
+    with pytest.raises(ValueError, match="does not communicate"):
+        messages.replace_received_messages(b3c_coda.Actor(3, 4, 2, 16, comm=False), "others-mean", torch.Generator())
+    with pytest.raises(ValueError, match="needs at least 2 evaluation episodes"):
+        received(actor, obs[:1], "others-shuffled")
+
+
+def test_attention_weights_are_the_ones_the_module_uses():
+    """Each receiver's weights are a distribution over the senders, and weighting the value vectors by them gives
+    back the communication module's output."""
+    torch.manual_seed(0)
+    for heads in (1, 2):
+        comm = b3c_coda.Communication(encoding_dim=5, message_dim=4, heads=heads)
+        e = torch.randn(3, 6, 5)
+        weights = messages.attend(comm, *messages.own_messages(comm, e))[1]
+        assert weights.shape == (3, 6, 6)
+        torch.testing.assert_close(weights.sum(-1), torch.ones(3, 6))
+        if heads == 1:
+            c = comm.message(e)
+            v = c @ comm.query_key_value.weight.split(4)[2].T
+            expected = torch.nn.functional.layer_norm(c + weights @ v, (4,), comm.norm.weight, comm.norm.bias)
+            torch.testing.assert_close(comm(e), expected)
