@@ -227,14 +227,20 @@ def save(dataset: Dataset, path: str):
 def load_npz(path: str) -> Dataset:
     """A dataset saved by `save`; raises ValueError naming what is missing or damaged."""
     try:
-        with np.load(path, allow_pickle=False) as f:
+        f = np.load(path, allow_pickle=False)
+    except Exception:  # not a zip at all: numpy then takes it for a pickle, which is never loaded here
+        raise ValueError(f"{path} is damaged: not an .npz archive (a zip of .npy arrays)") from None
+    try:
+        with f:
             missing = [name for name in FIELDS + ("info",) if name not in f.files]
             if missing:
                 raise ValueError(f"{path} lacks the keys {missing}; it was not written by data.save")
             arrays = {name: f[name] for name in FIELDS}
             info = json.loads(str(f["info"]))
-    except ValueError:
-        raise
+    except ValueError as error:
+        if str(error).startswith(path):
+            raise
+        raise ValueError(f"{path} is damaged ({error})") from None  # e.g. an array that asks for pickle
     except Exception as error:  # truncated zip, bad CRC, ...
         raise ValueError(f"{path} is damaged ({type(error).__name__}: {error})") from error
     refuse_non_finite(arrays, path)

@@ -283,8 +283,10 @@ def read_metrics(path: str, iterations: int, eval_every: int) -> list[tuple[int,
                 f"{path}: row {number} is at iteration {iteration}, not after the previous row's {previous}"
             )
         previous = iteration
-        if any(v is not None and not math.isfinite(v) for v in values):
-            raise ValueError(f"{path}: row {number} (iteration {iteration}) holds a value that is not finite")
+        not_finite = [name for name, field in zip(header, row) if field and not math.isfinite(float(field))]
+        if not_finite:  # a NaN evaluation or loss
+            raise ValueError(f"{path}: row {number} (iteration {iteration}) holds {', '.join(not_finite)} "
+                             f"that is not finite")
         if all(v is None for v in values):
             continue
         if any(v is None for v in values):

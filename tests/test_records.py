@@ -468,6 +468,13 @@ def test_the_checked_record_is_read(results_record):
     assert results.read_runs(str(root))[0].complete
 
 
+def with_field(lines, number, column, value):
+    """Row `number` of a metrics.csv's lines with one column set to value."""
+    fields = lines[number].split(",")
+    fields[lines[0].split(",").index(column)] = value
+    return ",".join(fields)
+
+
 @pytest.mark.parametrize(
     "damage, message",
     [
@@ -482,6 +489,8 @@ def test_the_checked_record_is_read(results_record):
             lambda lines: lines[:2] + [lines[2].replace(",1,", ",,")] + lines[3:],
             "has only some of the evaluation columns",
         ),
+        (lambda lines: lines[:2] + [with_field(lines, 2, "eval_return_mean", "nan")] + lines[3:], "eval_return_mean"),
+        (lambda lines: lines[:1] + [with_field(lines, 1, "seconds", "inf")] + lines[2:], "row 1 (iteration"),
     ],
 )
 def test_a_damaged_record_is_refused_naming_the_file_and_row(results_record, damage, message):
@@ -546,3 +555,20 @@ def test_a_run_that_builds_its_dataset_equals_the_run_that_reads_it_from_the_cac
     assert built == cached and len(built) == 4
     starts = [json.load(open(tmp_path / "runs" / name / "run.json"))["starts"] for name in ("built", "cached")]
     assert [s[0]["dataset_built"] for s in starts] == [True, False]
+
+
+def test_a_dataset_path_with_a_slash_names_the_run_and_a_refused_dataset_leaves_no_run_folder(tiny_pp, tmp_path):
+    folder = tmp_path / "data"
+    folder.mkdir()
+    os.symlink(tiny_pp, folder / "pp.npz")
+    missing = str(tmp_path / "missing.vlt" / "Expert")
+    junk = folder / "junk.npz"
+    junk.write_bytes(b"not a zip")  # passes the argument check (it exists), refused when loaded
+    (ok, _, err), (refused, _, refused_err) = run_warm("b3c_coda.py", [
+        [tiny(str(folder / "pp.npz")), None],
+        [["--task", "pp-0.5", "--dataset", str(junk), "--iterations", "1", "--threads", "1"], None]], tmp_path)
+    assert ok == 0, err
+    assert (tmp_path / "runs" / "b3c_coda__pp-0.5__pp.npz__0" / "run.json").exists()
+    assert refused != 0 and "junk.npz" in refused_err and "Traceback" not in refused_err
+    assert sorted(os.listdir(tmp_path / "runs")) == ["b3c_coda__pp-0.5__pp.npz__0"]
+    assert record.default_run_name("b3c", b3c_coda.Args(dataset=missing + "/", comm=False)) == "b3c__hc-k1__Expert__0"
