@@ -133,7 +133,8 @@ def swimmer_xml(segments: int = SWIMMER_SEGMENTS) -> str:
     body, close = "", ""
     for k in range(segments):
         pos = "0.5 0 0" if k == 0 else "-1 0 0"
-        axis = 1 if k % 2 == 0 else -1  # hinge axes alternate in sign along the body
+        # hinge axes alternate in sign along the body, rot0 and the last one +z: MaMuJoCo's ManySegmentSwimmer
+        axis = 1 if k in (0, segments - 1) or k % 2 == 1 else -1
         body += (f'<body name="segment{k}" pos="{pos}">'
                  f'<geom density="1000" fromto="0 0 0 -1 0 0" size="0.1" type="capsule"/>'
                  f'<joint axis="0 0 {axis}" limited="true" name="rot{k}" pos="0 0 0" range="-100 100" type="hinge"/>')

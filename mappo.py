@@ -114,10 +114,14 @@ class Actor(nn.Module):
         self.register_buffer("agent_ids", torch.eye(n_agents))
         self.mean = mlp(obs_dim + n_agents, hidden, act_dim)
         self.log_std = nn.Parameter(torch.zeros(act_dim))
+        # +-1 per agent and input / output: a policy trained with some joints' axes the other way round, converted
+        # exactly to the environment's (the swimmer's, docs/behaviour_policies.md); all ones otherwise
+        self.register_buffer("obs_sign", torch.ones(n_agents, obs_dim))
+        self.register_buffer("action_sign", torch.ones(n_agents, act_dim))
 
     def forward(self, obs):  # obs (..., N, obs_dim) -> action mean and std, (..., N, act_dim)
         ids = self.agent_ids.expand(obs.shape[:-1] + (self.agent_ids.shape[0],))
-        mean = self.mean(torch.cat([self.obs_norm.normalize(obs), ids], -1))
+        mean = self.mean(torch.cat([self.obs_norm.normalize(obs * self.obs_sign), ids], -1)) * self.action_sign
         return mean, self.log_std.exp().expand_as(mean)
 
 
@@ -173,11 +177,16 @@ def policy_snapshot(actor, args, step, eval_mean, eval_std):
 
 def load_policy(path: str):
     """A behaviour policy snapshot (policy_snapshot), the one reader of these files: (actor, snapshot dict)."""
-    snapshot = torch.load(path, weights_only=False)
+    try:
+        snapshot = torch.load(path, map_location="cpu", weights_only=True)  # data: a crafted file runs no code
+    except Exception as error:
+        reason = (str(error).strip().splitlines() or [type(error).__name__])[0]
+        raise ValueError(f"policy {path} is not a readable policy snapshot ({reason})") from None
     shapes = snapshot["actor"]
     n_agents, obs_dim = shapes["obs_norm.mean"].shape
     actor = Actor(n_agents, obs_dim, shapes["log_std"].shape[0], snapshot["hidden"])
-    actor.load_state_dict(snapshot["actor"])
+    signs = {"obs_sign": actor.obs_sign, "action_sign": actor.action_sign}  # snapshots before them hold none
+    actor.load_state_dict(signs | snapshot["actor"])
     return actor.eval(), snapshot
 
 
@@ -208,7 +217,7 @@ if __name__ == "__main__":
     if args.resume:
         if not os.path.exists(checkpoint_path):
             raise FileNotFoundError(f"--resume: no checkpoint at {checkpoint_path}; run once without --resume first")
-        checkpoint = torch.load(checkpoint_path, weights_only=False)
+        checkpoint = torch.load(checkpoint_path, weights_only=True)
         actor.load_state_dict(checkpoint["actor"])
         critic.load_state_dict(checkpoint["critic"])
         return_norm.load_state_dict(checkpoint["return_norm"])

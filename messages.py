@@ -58,6 +58,9 @@ class Args:
 def load_actor(path: str, device: torch.device):
     """The training script that wrote a model file (its module), the actor in it, and what evaluating it needs."""
     saved = record.load_file(path, "model.pt")
+    if "swimmer_axes" in saved:  # its observations and actions have the other sign on rot1-rot9 (docs/envs.md)
+        raise SystemExit(f"{path} was trained on the swimmer with {saved['swimmer_axes']} (before envs.py took "
+                         f"MaMuJoCo's axes): evaluate it with the code of commit 743fd8d")
     module = importlib.import_module(os.path.splitext(saved["script"])[0])
     trained = saved["args"]
     actor = module.Actor(saved["n_agents"], saved["obs_dim"], saved["act_dim"], trained["hidden"], trained["comm"],

@@ -103,3 +103,44 @@ def test_the_trainer_does_not_import_the_dataset_module():
         text=True,
     )
     assert result.stdout.strip() == "False", result.stderr
+
+
+def test_the_converted_swimmer_policies_act_on_the_mirrored_joints_as_before():
+    """A shipped swimmer policy with its sign buffers reset to ones is the policy as trained, in the earlier axes: the
+    converted one, fed the new swimmer's observations (those of rot1..rot9 negated), gives that policy's action
+    mean with rot1..rot9's torques negated, exactly."""
+    import envs
+
+    actor, _ = mappo.load_policy(os.path.join(ROOT, "policies", "sw-k0", "e.pt"))
+    as_trained, _ = mappo.load_policy(os.path.join(ROOT, "policies", "sw-k0", "e.pt"))
+    as_trained.obs_sign.fill_(1)
+    as_trained.action_sign.fill_(1)
+    env = envs.make("sw-k0", 1)
+    rot = envs.ROBOTS["sw"].joints
+    flipped = [i for k in range(1, 10) for i in (rot[f"rot{k}"].qpos, rot[f"rot{k}"].qvel)]
+    sign = np.where(np.isin(env.obs_index, flipped), -1.0, 1.0)
+    assert (sign == actor.obs_sign.numpy()).all()
+    old_obs = torch.randn(7, 5, 4)
+    mean, std = actor(old_obs * actor.obs_sign)  # the same joint state, seen in the new axes
+    old_mean, old_std = as_trained(old_obs)
+    assert torch.equal(mean, old_mean * actor.action_sign) and torch.equal(std, old_std)
+    torque_sign = np.where(np.isin(env.action_index, list(range(1, 10))), -1.0, 1.0)
+    assert (torque_sign == actor.action_sign.numpy()).all() and (actor.action_sign == -1).sum() == 9
+
+
+class CreatesAFile:
+    """A pickle that, when loaded with weights_only=False, creates a file: what a crafted policy file can do."""
+
+    def __init__(self, path):
+        self.path = path
+
+    def __reduce__(self):
+        return open, (self.path, "w")
+
+
+def test_a_policy_file_is_data_not_code(tmp_path):
+    crafted, victim = tmp_path / "e.pt", tmp_path / "created_on_load"
+    torch.save({"task": "hc", "actor": CreatesAFile(str(victim))}, crafted)
+    with pytest.raises(ValueError, match=f"policy {crafted} is not a readable policy snapshot"):
+        mappo.load_policy(str(crafted))
+    assert not victim.exists()
