@@ -310,6 +310,10 @@ def check(task: str, dataset: str):
         if not os.path.isfile(dataset):
             raise ValueError(f"--dataset {dataset}: no such file")
         return
+    if os.path.normpath(dataset).endswith(".vlt") and os.path.isdir(dataset):
+        uids = sorted(name for name in os.listdir(dataset) if os.path.isdir(os.path.join(dataset, name)))
+        raise ValueError(f"--dataset {dataset}: an OG-MARL Vault; give one of its datasets, <name>.vlt/<uid>: "
+                         f"{', '.join(os.path.join(dataset, uid) for uid in uids) or 'it holds none'}")
     if is_vault(dataset):
         if not os.path.isfile(os.path.join(dataset, "metadata.json")):
             raise ValueError(f"--dataset {dataset}: no Vault there (no metadata.json); give <name>.vlt/<uid>")
@@ -361,7 +365,7 @@ def _check_dims(dataset: Dataset, task: str, source: str):
     expected = {"state": (env.state_dim,), "obs": (env.n_agents, env.obs_dim), "action": (env.n_agents, env.act_dim)}
     for name, shape in expected.items():
         got = getattr(dataset, name).shape[1:]
-        if got != shape and not (name == "obs" and dataset.info.get("obs_convention", "raw") == "omiga"):
+        if got != shape and not (name == "obs" and dataset.info.get("obs_convention", "raw") != "raw"):
             raise ValueError(f"{source}: {name} has per-row shape {got} but task {task!r} needs {shape}; "
                              f"is it a dataset of another task?")
 
@@ -383,6 +387,33 @@ def omiga_obs(state: np.ndarray, n_agents: int) -> np.ndarray:
     return (x - x.mean(-1, keepdims=True)) / (x.std(-1, keepdims=True) + 1e-8)
 
 
+# Gym's Ant-v2 observation, which the OMIGA and OG-MARL Ant data hold: qpos[2:] (13), qvel (14), then the clipped
+# contact forces of all 14 bodies, the world body first (84): 111. Ant-v5's (envs.py) leaves the world body out: 105.
+ANT_V2_STATE, ANT_WORLD_FORCES = 111, slice(27, 33)
+# What a policy observes, by the convention of its data: raw (the environment's), omiga (omiga_obs of the state),
+# and OMIGA's Ant data: omiga_obs of the Ant-v2 layout, with the contact forces as the data holds them (under
+# MuJoCo 2.0 with mujoco-py they were all zero, openai/gym issue 1541) or zeroed
+OBS_CONVENTIONS = ("raw", "omiga", "omiga-ant-v2", "omiga-ant-v2-zero-forces")
+
+
+def ant_v2_state(state: np.ndarray, zero_forces: bool) -> np.ndarray:
+    """Ant-v5's state (..., 105) in Ant-v2's layout (..., 111): the world body's (always zero) forces put back."""
+    forces = np.zeros(state.shape[:-1] + (6,), state.dtype)
+    v2 = np.concatenate([state[..., :ANT_WORLD_FORCES.start], forces, state[..., ANT_WORLD_FORCES.start:]], -1)
+    if zero_forces:
+        v2[..., ANT_WORLD_FORCES.start:] = 0
+    return v2
+
+
+def observation(state: np.ndarray, n_agents: int, convention: str) -> np.ndarray:
+    """What every agent of a policy trained in a published `convention` observes of the state (..., S)."""
+    if convention == "omiga":
+        return omiga_obs(state, n_agents)
+    if convention in ("omiga-ant-v2", "omiga-ant-v2-zero-forces"):
+        return omiga_obs(ant_v2_state(state, convention.endswith("zero-forces")), n_agents)
+    raise ValueError(f"unknown observation convention {convention!r}: {OBS_CONVENTIONS}")
+
+
 def raw_state(z: np.ndarray, n_agents: int) -> np.ndarray:
     """The state (..., S) back from OMIGA's per-agent vectors z (..., N, S + N), the inverse of omiga_obs.
 
@@ -400,7 +431,7 @@ def with_omiga_obs(dataset: Dataset, task: str) -> Dataset:
     if kind == "pp" or rest[1] is not None:
         raise ValueError(f"the omiga observation convention is for fully observable tasks (hop, ant, hc, sw); "
                          f"{task!r} is partially observable: use the raw convention")
-    if dataset.info.get("obs_convention", "raw") == "omiga":
+    if dataset.info.get("obs_convention", "raw") != "raw":
         return dataset
     n_agents = dataset.obs.shape[1]
     return Dataset(**{name: getattr(dataset, name) for name in FIELDS if name != "obs"},
@@ -430,11 +461,15 @@ def load_hdf5(path: str, task: str) -> Dataset:
     return (the dataset's mean and max, for R* and the normalised score), as both official loaders count it."""
     import h5py
 
-    with h5py.File(path, "r") as f:
-        missing = [k for k in ("s", "o", "a", "r", "d") if k not in f]
-        if missing:
-            raise ValueError(f"{path}: missing keys {missing}; OMIGA and B3C files hold s, o, a, r, d")
-        s, o, a, r, d = (np.asarray(f[k], np.float32) for k in ("s", "o", "a", "r", "d"))
+    try:
+        with h5py.File(path, "r") as f:
+            missing = [k for k in ("s", "o", "a", "r", "d") if k not in f]
+            if missing:
+                raise ValueError(f"{path}: missing keys {missing}; OMIGA and B3C files hold s, o, a, r, d")
+            s, o, a, r, d = (np.asarray(f[k], np.float32) for k in ("s", "o", "a", "r", "d"))
+    except (OSError, KeyError, TypeError) as error:  # truncated or not HDF5 at all: h5py's own errors
+        reason = (str(error).strip().splitlines() or [type(error).__name__])[0]
+        raise ValueError(f"{path} is damaged: not a readable HDF5 file ({reason})") from None
     return published_rows(s, o, a, r, d, task, path)
 
 
@@ -461,6 +496,14 @@ def published_rows(s, o, a, r, d, task: str, path: str) -> Dataset:
             s = raw_state(s, N)
         elif s.ndim == 3 and s.shape[1:] == (N, S):  # a raw state repeated per agent
             s = s[:, 0]
+        elif s.ndim == 2 and s.shape[1] == S + N and o.shape[1:] == (N, S + N):  # OG-MARL's infos.state:
+            s = raw_state(o, N)  # one agent's z-scored vector; the state comes back exactly from the observations
+    ant_v2 = envs.parse_task(task)[1] == "ant" and o.ndim == 3 and o.shape[1:] == (N, ANT_V2_STATE + N)
+    zero_forces = False
+    if ant_v2:  # OMIGA's Ant layout (see ANT_V2_STATE): the state without the world body's forces
+        v2 = raw_state(o, N)
+        zero_forces = not v2[:, ANT_WORLD_FORCES.start:].any()
+        s = np.delete(v2, np.r_[ANT_WORLD_FORCES], axis=1)
     r, d = r.reshape(-1), d.reshape(-1)
     for name, x, shape in (("o", o, (N,)), ("a", a, (N, env.act_dim)), ("s", s, (S,))):
         if x.shape[1:1 + len(shape)] != shape or len(x) != len(r):
@@ -470,7 +513,9 @@ def published_rows(s, o, a, r, d, task: str, path: str) -> Dataset:
                              f"{f' (or ({len(r)}, {N}, {S + N}) in OMIGA convention)' if name == 's' else ''}"
                              f"; is it a file of another task?")
     info = {"task": task, "source": os.path.basename(path), "format": fmt}
-    if fmt == "omiga" and o.shape[-1] == S + N:
+    if ant_v2:  # evaluation must feed the policy observation(state, N, this convention)
+        info["obs_convention"] = "omiga-ant-v2-zero-forces" if zero_forces else "omiga-ant-v2"
+    elif fmt == "omiga" and o.shape[-1] == S + N:
         info["obs_convention"] = "omiga"  # evaluation must feed omiga_obs(state) to the policy
     elif o.shape[-1] != env.obs_dim:
         raise ValueError(f"{path}: observations have {o.shape[-1]} values per agent; task {task!r} has {env.obs_dim}"
@@ -520,8 +565,12 @@ def load_vault(path: str, task: str) -> Dataset:
         store = ts.open(spec).result()
         return np.asarray(store[:, :length].read().result() if length is not None else store.read().result())
 
-    length = int(read("vault_index")[0])
-    arrays = {key: read(key, length) for key in VAULT_KEYS}
+    try:
+        length = int(read("vault_index")[0])
+        arrays = {key: read(key, length) for key in VAULT_KEYS}
+    except (ValueError, OSError) as error:  # tensorstore's errors on a damaged store
+        reason = (str(error).strip().splitlines() or [type(error).__name__])[0]
+        raise ValueError(f"{path} is damaged: its arrays cannot be read ({reason[:300]})") from None
     flat = {key: x.reshape((-1,) + x.shape[2:]).astype(np.float32) for key, x in arrays.items()}  # (B T, ...)
     end = (flat["terminals"] + flat["truncations"]).reshape(len(flat["terminals"]), -1).max(1)  # any agent's flag
     team_reward = flat["rewards"].reshape(len(end), -1).mean(1)  # every agent gets the team reward

@@ -155,8 +155,8 @@ def attention_over_episodes(actor, task: str, episodes: int, seed: int, device, 
     obs, state = env.reset()
     done = np.zeros(episodes, bool)
     while not done.all():
-        if obs_convention == "omiga":
-            obs = data.omiga_obs(state, env.n_agents)
+        if obs_convention != "raw":  # the published data's: omiga_obs of the state, as the official code
+            obs = data.observation(state, env.n_agents, obs_convention)
         with torch.no_grad():
             action = actor.act(torch.as_tensor(obs, device=device)).cpu().numpy()
         running.append(torch.as_tensor(~done))

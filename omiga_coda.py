@@ -338,8 +338,8 @@ def evaluate(actor, task, episodes, seed, device, obs_convention="raw", frames=N
     if frames is not None:
         frames.append(env.render())
     while not done.all():
-        if obs_convention == "omiga":
-            obs = data.omiga_obs(state, env.n_agents)
+        if obs_convention != "raw":  # the published data's: omiga_obs of the state, as the official code
+            obs = data.observation(state, env.n_agents, obs_convention)
         with torch.no_grad():
             action = actor.act(torch.as_tensor(obs, device=device)).cpu().numpy()
         obs, state, reward, terminated, truncated, _ = env.step(action)
@@ -359,7 +359,7 @@ def main(args: Args):
     device = record.choose_device(args.device)
     dataset = run.load_dataset()
     obs_convention = dataset.info.get("obs_convention", "raw")  # published OMIGA files: "omiga"
-    if obs_convention == "omiga":  # as the official code: the mixer sees the agents' z-scored vectors, not the state
+    if obs_convention != "raw":  # as the official code: the mixer sees the agents' z-scored vectors, not the state
         dataset.state = official_mixer_input(dataset.obs)
     dataset_card = data.card(dataset) | {"task": args.task, "dataset": args.dataset,
                                          "fingerprint": data.fingerprint(dataset)}

@@ -84,6 +84,13 @@ class Run:
         return float(np.mean([e[1] for e in self.evaluations[-3:]]))
 
     @property
+    def score_se(self) -> float:
+        """The standard error of the score from evaluation noise alone: its evaluations' episodes."""
+        episodes = self.in_effect.get("eval_episodes") or (100 if self.args["task"].startswith("pp-") else 32)
+        last = self.evaluations[-3:]
+        return float(np.sqrt(sum(e[2] ** 2 / episodes for e in last)) / len(last))
+
+    @property
     def normalised(self) -> float:
         return self.score / self.dataset["return_mean"]
 
@@ -278,15 +285,33 @@ def blocks(table: dict) -> dict:
     return out
 
 
-def pairs_won(table: dict, family: str, observability: str) -> tuple[int, int]:
-    """Same-seed pairs (case, seed) of the group in which X+CODA scores higher than X, and all such pairs."""
-    won = total = 0
+def matched_pairs(base: list[Run], coda: list[Run]) -> list[tuple[Run, Run]]:
+    """(X, X+CODA) of each seed both ran on the same rollout of the data."""
+    by_seed = {r.seed: r for r in base}
+    return [(by_seed[r.seed], r) for r in coda if r.seed in by_seed and same_rollout(by_seed[r.seed], r)]
+
+
+def tie_or_sign(gap: float, se: float) -> int:
+    """+1 or -1 for a gap beyond 2 standard errors of evaluation noise, 0 (a tie) within them."""
+    return 0 if abs(gap) <= 2 * se else int(np.sign(gap))
+
+
+def matched_gap(pairs: list[tuple[Run, Run]]) -> tuple[float, float]:
+    """The mean gap X+CODA - X over matched pairs and its standard error from evaluation noise."""
+    gaps = [c.score - b.score for b, c in pairs]
+    se = np.sqrt(sum(b.score_se**2 + c.score_se**2 for b, c in pairs)) / len(pairs)
+    return float(np.mean(gaps)), float(se)
+
+
+def pairs_won(table: dict, family: str, observability: str) -> tuple[int, int, int]:
+    """Same-seed, same-rollout pairs (case, seed) of the group in which X+CODA is ahead of X beyond the tie band,
+    those tied, and all such pairs."""
+    won = tied = total = 0
     for case in group_cases(table, family, observability):
-        base = {r.seed: r.score for r in table[case].get(family, [])}
-        for r in table[case].get(f"{family}_coda", []):
-            if r.seed in base:
-                won, total = won + (r.score > base[r.seed]), total + 1
-    return won, total
+        for b, c in matched_pairs(table[case].get(family, []), table[case].get(f"{family}_coda", [])):
+            sign = tie_or_sign(c.score - b.score, np.hypot(b.score_se, c.score_se))
+            won, tied, total = won + (sign > 0), tied + (sign == 0), total + 1
+    return won, tied, total
 
 
 def rliable_estimates(scores, function, reps: int):
@@ -360,13 +385,13 @@ def aggregates(table: dict, reps: int, improvement: dict) -> str:
     lines += [
         "",
         "| observability | probability of improvement P(X+CODA > X) [95 % CI] | cases x seeds | "
-        "same-seed pairs won by X+CODA |",
+        "same-seed pairs won by X+CODA (tied) |",
         "|---|---|---|---|",
     ]
     for (observability, family), e in improvement.items():
         lines.append(
             f"| {observability}, X = {LABELS[family]} | {e['p']:.3f} {interval(e['lo'], e['hi'], e['seeds'])} | "
-            f"{block_size(e)} | {e['pairs'][0]} of {e['pairs'][1]} |"
+            f"{block_size(e)} | {e['pairs'][0]} of {e['pairs'][2]} ({e['pairs'][1]}) |"
         )
     return "\n".join(lines) + "\n"
 
@@ -624,9 +649,13 @@ def rank_correlation(points: list, reps: int) -> dict | None:
         if len(set(cvs[pick])) > 1 and len(set(gains[pick])) > 1:
             resampled.append(spearmanr(cvs[pick], gains[pick])[0])
     lo, hi = np.percentile(resampled, [2.5, 97.5])
+    rho = float(spearmanr(cvs, gains)[0])
+    permutations = np.random.default_rng(1)  # its own fixed stream: the interval's does not move it
+    permuted = [spearmanr(cvs, permutations.permutation(gains))[0] for _ in range(reps)]
     seeds = [p[3] for p in points]
     return {
-        "rho": float(spearmanr(cvs, gains)[0]),
+        "rho": rho,
+        "p_permutation": float(np.mean(np.array(permuted) >= rho)),  # one-sided: rho this large by chance
         "lo": float(lo),
         "hi": float(hi),
         "cases": len(points),
@@ -652,7 +681,8 @@ def figure_5(points: list, correlation: dict | None, figures: str, plt) -> tuple
         text = (
             f"Spearman rank correlation over {correlation['cases']} of the paper's 18 datasets: "
             f"{correlation['rho']:.2f} [95 % bootstrap interval over the datasets {correlation['lo']:.2f}, "
-            f"{correlation['hi']:.2f}]."
+            f"{correlation['hi']:.2f}]; a permutation test of the gains against the CVs gives one-sided "
+            f"p = {correlation['p_permutation']:.3f}."
         )
     return save(fig, "figure5_gain_against_cv.png", figures), text
 
@@ -750,9 +780,17 @@ def figure_3(alpha_runs: dict, figures: str, plt) -> str:
 
 # what a verdict calls an interval above, below and around the value of no effect, by what the interval measures
 VERDICT_WORDS = {
-    "gain": ("a clear gain", "a clear loss", "no clear effect"),
-    "correlation": ("a clear positive correlation", "a clear negative correlation", "no clear correlation"),
+    "gain": ("a clear gain", "a clear loss", "no gain: the interval lies inside [0.4, 0.6]"),
+    "correlation": (
+        "a clear positive correlation",
+        "a clear negative correlation",
+        "no correlation: the interval lies inside [-0.2, 0.2]",
+    ),
 }
+# An interval that includes the value of no effect supports "no effect" only where it is narrow: inside this band
+# (a probability of improvement within 0.1 of a coin flip, a rank correlation within 0.2 of none); a wider one is
+# inconclusive, whatever the paper finds
+NO_EFFECT_BAND = {"gain": (0.4, 0.6), "correlation": (-0.2, 0.2)}
 
 
 def fewer_seeds(few: int, of: int) -> str:
@@ -779,9 +817,19 @@ def interval_verdict(
     if estimate.get("seeds", 3) < 2:
         return f"open: {cases} of {of} cases run, on one seed: no interval"
     above, below, around = VERDICT_WORDS[effect]
-    found = above if estimate["lo"] > null else below if estimate["hi"] < null else around
-    agrees = found == (above if gain_expected else around)
-    verdict = ("reproduced" if agrees else "not reproduced") + f" ({found})"
+    band = NO_EFFECT_BAND[effect]
+    if estimate["lo"] > null:
+        found = above
+    elif estimate["hi"] < null:
+        found = below
+    elif band[0] <= estimate["lo"] and estimate["hi"] <= band[1]:
+        found = around
+    else:
+        found = None  # includes no effect, and effects too large to call none
+    if found is None:
+        verdict = f"inconclusive (the interval includes {null:g} and reaches beyond [{band[0]:g}, {band[1]:g}])"
+    else:
+        verdict = ("reproduced" if found == (above if gain_expected else around) else "not reproduced") + f" ({found})"
     covered = cases if in_interval is None else in_interval
     if covered < of:
         return f"open: {cases} of {of} cases run; so far {verdict}"
@@ -793,11 +841,18 @@ def claims(table: dict, improvement: dict, alpha_runs: dict, table_2: dict, corr
     row states."""
     rows = protocol_rows(table)
     four = [(key, columns) for key, columns in rows.items() if all(columns.get(c) for c in COLUMNS)]
-    best = sum(
-        max(np.mean([r.score for r in columns[c]]) for c in ("omiga_coda", "b3c_coda"))
-        > max(np.mean([r.score for r in columns[c]]) for c in ("omiga", "b3c"))
-        for _, columns in four
-    )
+
+    def mean_and_se(runs):
+        return float(np.mean([r.score for r in runs])), float(np.sqrt(sum(r.score_se**2 for r in runs)) / len(runs))
+
+    beats = []  # the better CODA variant against the better baseline, beyond the tie band
+    for _, columns in four:
+        (coda, coda_se), (base, base_se) = (
+            max((mean_and_se(columns[c]) for c in variants), key=lambda m: m[0])
+            for variants in (("omiga_coda", "b3c_coda"), ("omiga", "b3c"))
+        )
+        beats.append(tie_or_sign(coda - base, np.hypot(coda_se, base_se)))
+    best, level_1 = sum(b > 0 for b in beats), sum(b == 0 for b in beats)
     few_seeds_1 = sum(min(len(columns[c]) for c in COLUMNS) < 3 for _, columns in four)
     verdict_1 = (
         f"open: {len(four)} of 33 cases have all four variants"
@@ -808,18 +863,18 @@ def claims(table: dict, improvement: dict, alpha_runs: dict, table_2: dict, corr
         if best >= 31
         else f"not reproduced ({best} of 33)"
     )
-    full = [
-        (key, columns)
-        for key, columns in rows.items()
-        if key[0] in FULLY_OBSERVABLE and columns.get("omiga") and columns.get("omiga_coda")
-    ]
-    gains = [np.mean([r.score for r in c["omiga_coda"]]) - np.mean([r.score for r in c["omiga"]]) for _, c in full]
-    ahead, behind = sum(g > 0 for g in gains), sum(g < 0 for g in gains)
+    full = []  # fully observable OMIGA cases with matched (same seed, same rollout) pairs
+    for key, columns in rows.items():
+        pairs = matched_pairs(columns.get("omiga", []), columns.get("omiga_coda", []))
+        if key[0] in FULLY_OBSERVABLE and pairs:
+            full.append((key, pairs))
+    signs = [tie_or_sign(*matched_gap(pairs)) for _, pairs in full]
+    ahead, behind, tied = signs.count(1), signs.count(-1), signs.count(0)
     # the paper's Table 1 read by the same rule (its text's 6 and 2 do not follow from its table's signs)
     paper_gains = [PAPER_TABLE_1[key][2][0] - PAPER_TABLE_1[key][0][0] for key, _ in full]
     paper_ahead, paper_behind = sum(g > 0 for g in paper_gains), sum(g < 0 for g in paper_gains)
-    same_sign = sum((g > 0) == (p > 0) for g, p in zip(gains, paper_gains))
-    case_seeds = [min(len(c["omiga"]), len(c["omiga_coda"])) for _, c in full]
+    same_sign = sum(g == int(np.sign(p)) for g, p in zip(signs, paper_gains))
+    case_seeds = [len(pairs) for _, pairs in full]
     seeds_2, few_seeds_2 = sorted(set(case_seeds)), sum(n < 3 for n in case_seeds)
     verdict_2 = (
         f"open: {len(full)} of 12 cases run"
@@ -834,8 +889,8 @@ def claims(table: dict, improvement: dict, alpha_runs: dict, table_2: dict, corr
     def improvement_row(claim, key, of, gain_expected):
         e = improvement.get(key)
         evidence = (
-            f"P(X+CODA > X) = {e['p']:.3f} {interval(e['lo'], e['hi'], e['seeds'])}; X+CODA wins {e['pairs'][0]} of "
-            f"{e['pairs'][1]} same-seed pairs"
+            f"P(X+CODA > X) = {e['p']:.3f} {interval(e['lo'], e['hi'], e['seeds'])}; X+CODA ahead in {e['pairs'][0]} "
+            f"of {e['pairs'][2]} same-seed pairs, {e['pairs'][1]} tied"
             if e
             else "-"
         )
@@ -856,7 +911,8 @@ def claims(table: dict, improvement: dict, alpha_runs: dict, table_2: dict, corr
         {len(v) for columns in alpha_runs.values() for alphas in columns.values() for v in alphas.values()}
     )
     correlation_evidence = (
-        f"Spearman rho = {correlation['rho']:.2f} [{correlation['lo']:.2f}, {correlation['hi']:.2f}]"
+        f"Spearman rho = {correlation['rho']:.2f} [{correlation['lo']:.2f}, {correlation['hi']:.2f}] (bootstrap "
+        f"over cases); permutation p = {correlation['p_permutation']:.3f} (one-sided)"
         if correlation
         else "-"
     )
@@ -877,13 +933,14 @@ def claims(table: dict, improvement: dict, alpha_runs: dict, table_2: dict, corr
         "|---|---|---|---|",
         f"| B3C+CODA or OMIGA+CODA beats both baselines in 31 of the 33 cases (Sec. 4.2, Table 1) | "
         f"the better CODA variant "
-        f"beats the better baseline (mean over seeds) in {best} of the {len(four)} cases with all four | "
+        f"beats the better baseline (mean over seeds) in {best} of the {len(four)} cases with all four, "
+        f"level (within 2 standard errors) in {level_1} | "
         f"{len(four)} of 33 | {verdict_1} |",
         f"| OMIGA+CODA improves on OMIGA in 6 of the 12 fully observable cases and falls behind in 2 (Sec. 4.2) | "
-        f"ahead in {ahead}, behind in {behind} of {len(full)} cases (mean over seeds); "
-        f"the paper's Table 1 read the same "
-        f"way: ahead in {paper_ahead}, behind in {paper_behind}; the sign of the gain agrees with the paper's in "
-        f"{same_sign} of the {len(full)} | {len(full)} x "
+        f"ahead in {ahead}, behind in {behind}, tied in {tied} of {len(full)} cases (mean gap over the same-seed, "
+        f"same-rollout pairs; a tie within 2 standard errors); the paper's Table 1 read by sign: ahead in "
+        f"{paper_ahead}, behind in {paper_behind}; ours agrees with the paper's sign in {same_sign} of the "
+        f"{len(full)} | {len(full)} x "
         f"{'/'.join(map(str, seeds_2)) or 0} | {verdict_2} |",
         improvement_row(
             "Under partial observability communication improves B3C (Sec. 4.2, 4.3.1, Fig. 4)",
@@ -910,8 +967,11 @@ def claims(table: dict, improvement: dict, alpha_runs: dict, table_2: dict, corr
     ]
     rule = (
         "Verdicts: an interval claim is reproduced when the 95 % interval excludes the value of no effect (0.5 "
-        "for a probability of improvement, 0 for a correlation) on the side the paper finds, or includes it "
-        "where the paper finds no gain; a count claim is judged by its count. Until every case of a claim has run "
+        "for a probability of improvement, 0 for a correlation) on the side the paper finds; where the paper finds "
+        "no gain, only an interval inside [0.4, 0.6] ([-0.2, 0.2] for a correlation) supports it, and an interval "
+        "that includes the value of no effect but reaches beyond that band is inconclusive. A count claim counts "
+        "same-seed pairs on the same rollout of the data, and calls a gap within 2 standard errors of the two "
+        "scores' evaluation noise (3 evaluations of 32 episodes each) a tie. Until every case of a claim has run "
         "with the paper's three seeds its verdict is open, with what the cases so far show."
     )
     suites = (
@@ -1097,8 +1157,8 @@ def readme_table(table: dict, improvement: dict) -> str:
             "",
             f"Under partial observability, over {e['cases']} cases x {e['seeds']} seeds: probability of "
             f"improvement P(B3C+CODA > B3C) = {e['p']:.3f} [95 % CI {e['lo']:.3f}, {e['hi']:.3f}] (rliable); "
-            f"B3C+CODA wins {e['pairs'][0]} of the {e['pairs'][1]} same-seed pairs of all partially observable B3C "
-            f"cases run.",
+            f"B3C+CODA is ahead in {e['pairs'][0]} of the {e['pairs'][2]} same-seed pairs of all partially observable "
+            f"B3C cases run, {e['pairs'][1]} tied (within 2 standard errors of evaluation noise).",
         ]
     return "\n".join(lines) + "\n"
 

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 import data
+import envs
 from conftest import write_omiga, write_vault
 
 
@@ -273,3 +274,95 @@ def test_a_vault_that_does_not_fit_is_refused_with_what_differs(tmp_path):
         data.load("hc", str(tmp_path / "other.vlt" / "b"))
     with pytest.raises(ValueError, match="no Vault there"):
         data.check("hc", str(tmp_path / "missing.vlt" / "c"))
+
+
+def published_vault(base, task, T=40, zero_forces=False):
+    """A Vault in the layout of OG-MARL's OMIGA-converted MaMuJoCo Vaults (its data cards, datacard_info.json):
+    observations (1, T, N, S + N), OMIGA's z-scored concat(state, one_hot(i)); actions (1, T, N, A); rewards,
+    terminals and truncations (1, T, N); infos.state (1, T, S + N), agent 0's vector. Each episode keeps its
+    final row, flagged by terminals. Ant's S is Ant-v2's 111 (world body's forces included). Returns the states."""
+    env = envs.make(task, 1)
+    rng = np.random.default_rng(1)
+    state = rng.normal(size=(T, env.state_dim)).astype(np.float32)
+    if task == "ant":
+        state[:, 27:] = 0 if zero_forces else np.clip(state[:, 27:], -1, 1)
+        published = data.ant_v2_state(state, zero_forces)
+    else:
+        published = state
+    obs = data.omiga_obs(published, env.n_agents).astype(np.float32)
+    flags = np.zeros((T, env.n_agents), np.float32)
+    flags[[14, T - 1]] = 1
+    write_vault(base, {"observations": obs[None], "actions": rng.uniform(-1, 1, (1, T, env.n_agents, env.act_dim)),
+                       "rewards": np.repeat(rng.normal(size=(1, T, 1)), env.n_agents, -1).astype(np.float32),
+                       "terminals": flags[None], "truncations": np.zeros_like(flags)[None],
+                       "infos": {"state": obs[None, :, 0]}}, T)
+    return state, obs
+
+
+@pytest.mark.parametrize("task, width", [("hc", 23), ("hop", 14), ("ant", 113)])
+def test_og_marls_published_vault_layout_loads(tmp_path, task, width):
+    vault = str(tmp_path / f"{task}.vlt" / "Expert")
+    state, obs = published_vault(vault, task)
+    assert obs.shape[-1] == width
+    dataset = data.load(task, vault)
+    np.testing.assert_allclose(dataset.state, state, atol=2e-5)  # the state back from the z-scored observations
+    np.testing.assert_array_equal(dataset.obs, obs)
+    assert dataset.info["obs_convention"] == ("omiga-ant-v2" if task == "ant" else "omiga")
+    assert len(dataset.episode_returns()) == 2 and dataset.last.sum() == 2
+    np.testing.assert_allclose(data.observation(dataset.state, obs.shape[1], dataset.info["obs_convention"]), obs,
+                               atol=2e-5)  # what evaluation feeds the policy is what it was trained on
+
+
+def test_ants_published_layout_with_zero_forces_evaluates_with_the_forces_zeroed(tmp_path):
+    vault = str(tmp_path / "ant.vlt" / "Expert")
+    state, obs = published_vault(vault, "ant", zero_forces=True)
+    dataset = data.load("ant", vault)
+    assert dataset.info["obs_convention"] == "omiga-ant-v2-zero-forces"
+    env = envs.make("ant", 1, seed=0)
+    _, live = env.reset()
+    for _ in range(20):  # the legs touch the floor: non-zero contact forces in Ant-v5's state
+        _, live, *_ = env.step(np.ones((1, 2, 4), np.float32))
+    assert live[0, 27:].any()
+    seen = data.observation(live, 2, "omiga-ant-v2-zero-forces")
+    np.testing.assert_allclose(seen, data.omiga_obs(data.ant_v2_state(live * (np.arange(105) < 27), False), 2))
+
+
+def test_ant_v5s_state_in_the_v2_layout_is_the_clipped_forces_of_all_fourteen_bodies():
+    """Ant-v2's observation holds clip(cfrc_ext, -1, 1) of every body, the world body first; Ant-v5 leaves the world
+    body out. Put back, the forces are MuJoCo's own cfrc_ext of all 14 bodies (the world body's is zero)."""
+    env = envs.make("ant", 1, seed=0)
+    env.reset()
+    for _ in range(30):
+        _, state, *_ = env.step(np.full((1, 2, 4), 0.5, np.float32))
+    cfrc = env.envs[0].data.cfrc_ext
+    assert cfrc.shape == (14, 6) and not cfrc[0].any() and cfrc[1:].any()
+    v2 = data.ant_v2_state(state[0], zero_forces=False)
+    assert v2.shape == (data.ANT_V2_STATE,)
+    np.testing.assert_allclose(v2[27:], np.clip(cfrc, -1, 1).ravel(), atol=1e-6)
+
+
+def test_a_vault_folder_without_its_uid_lists_the_uids(tmp_path):
+    published_vault(str(tmp_path / "hc.vlt" / "Expert"), "hc")
+    published_vault(str(tmp_path / "hc.vlt" / "Medium"), "hc")
+    with pytest.raises(ValueError, match=r"an OG-MARL Vault; give one of its datasets, <name>.vlt/<uid>: .*Expert, "
+                                         r".*Medium"):
+        data.check("hc", str(tmp_path / "hc.vlt"))
+
+
+def test_damaged_files_of_every_format_are_named_in_one_line(tmp_path):
+    fields, _ = write_omiga(str(tmp_path / "whole.hdf5"))
+    cut = tmp_path / "cut.hdf5"
+    cut.write_bytes((tmp_path / "whole.hdf5").read_bytes()[:2000])
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a zip at all")
+    vault = tmp_path / "hc.vlt" / "Expert"
+    published_vault(str(vault), "hc")
+    for store in vault.rglob("*"):  # the key-value store's data files
+        if store.is_file() and store.name != "metadata.json":
+            store.write_bytes(store.read_bytes()[:10])
+    for path in (cut, junk, vault):
+        with pytest.raises(ValueError) as error:
+            data.load("hc", str(path))
+        message = str(error.value)
+        assert message.startswith(str(path)) and "damaged" in message and "\n" not in message, message
+        assert "allow_pickle" not in message and "unsafe" not in message

@@ -11,8 +11,8 @@ import envs
 
 # our task: the peer's scenario, agent configuration and agent_obsk (None: every agent observes the whole state)
 PEERS = {"hop": ("Hopper", "3x1", None), "ant": ("Ant", "2x4", None), "hc": ("HalfCheetah", "6x1", None),
-         "hc-k0": ("HalfCheetah", "6x1", 0), "hc-k1": ("HalfCheetah", "6x1", 1), "sw-k0": ("ManySegmentSwimmer", "5x2", 0),
-         "hop-k1": ("Hopper", "3x1", 1), "ant-k1": ("Ant", "2x4", 1)}
+         "hc-k0": ("HalfCheetah", "6x1", 0), "hc-k1": ("HalfCheetah", "6x1", 1),
+         "sw-k0": ("ManySegmentSwimmer", "5x2", 0), "hop-k1": ("Hopper", "3x1", 1), "ant-k1": ("Ant", "2x4", 1)}
 
 
 def peer_env(task):

@@ -130,7 +130,7 @@ def test_report_tables_and_aggregates(study):
     mean, std = sum(coda) / 3, (sum((c - sum(coda) / 3) ** 2 for c in coda) / 2) ** 0.5  # the sample std
     row = next(line for line in text.splitlines() if line.startswith("| hc-k1 e-m2 | 1000.0 / 2000.0 |"))
     assert f"{mean:.1f} +- {std:.1f} (3)" in row and "3320.6 +- 319.2" in row  # ours beside the paper's
-    assert "| partial, X = B3C | 1.000 [1.000, 1.000] | 2 x 3 | 6 of 6 |" in text  # B3C+CODA wins every pair
+    assert "| partial, X = B3C | 1.000 [1.000, 1.000] | 2 x 3 | 6 of 6 (0) |" in text  # B3C+CODA wins every pair
     assert "| b3c_coda__hc-k1__e-m2__0 | partial | 1100.0 | 3000.0 | 1500.0 | 2500.0 | - | - | - |" in text
     assert "Unfinished: b3c_coda__hc-k1__e-m1__0 (20,000 iterations)" in text
     row = next(line for line in text.splitlines() if line.startswith("| hc-k1 e-m1 |"))  # a cut-off run: not run
@@ -148,14 +148,14 @@ def test_report_tables_and_aggregates(study):
     claims = text.split("## The paper's claims")[1].split("## Protocol")[0]
     assert (
         "| Under partial observability communication improves B3C (Sec. 4.2, 4.3.1, Fig. 4) | P(X+CODA > X) = 1.000 "
-        "[1.000, 1.000]; X+CODA wins 6 of 6 same-seed pairs | 2 x 3 | open: 2 of 21 cases run; so far "
+        "[1.000, 1.000]; X+CODA ahead in 6 of 6 same-seed pairs, 0 tied | 2 x 3 | open: 2 of 21 cases run; so far "
         "reproduced (a clear gain) |" in claims
     )
     assert (
         f"| B3C | hc-k1 e-m2 | {(3300 + 1) / 3:.1f} +- 0.3 (3) | {mean:.1f} +- {std:.1f} (3) | 1102.8 / 3320.6 |"
         in readme
     )
-    assert "wins 6 of the 6 same-seed pairs" in readme
+    assert "is ahead in 6 of the 6 same-seed pairs" in readme
     for figure in (
         "learning_curves.png",
         "figure4_normalised_scores.png",
@@ -326,7 +326,7 @@ def test_one_seed_per_case_gives_no_interval(tmp_path):
     table = results.by_case(results.read_runs(str(tmp_path)))
     text = results.aggregates(table, 100, results.improvements(table, 100))
     assert "| partial | B3C+CODA | 2 x 1 | 0.233 (one seed: no interval) | 0.233 (one seed: no interval) |" in text
-    assert "| partial, X = B3C | 1.000 (one seed: no interval) | 2 x 1 | 2 of 2 |" in text
+    assert "| partial, X = B3C | 1.000 (one seed: no interval) | 2 x 1 | 2 of 2 (0) |" in text
 
 
 def test_aggregates_take_the_largest_block_of_cases_by_seeds(study):
@@ -336,7 +336,7 @@ def test_aggregates_take_the_largest_block_of_cases_by_seeds(study):
     text, _, _ = results.report(str(study), reps=100)
     assert "| partial | B3C+CODA | 2 x 3 (of 3 cases run) |" in text  # 2 cases x 3 seeds hold more scores than 3 x 1
     # sw-k0, where CODA loses, left out of the interval, not of the pairs
-    assert "| partial, X = B3C | 1.000 [1.000, 1.000] | 2 x 3 (of 3 cases run) | 6 of 7 |" in text
+    assert "| partial, X = B3C | 1.000 [1.000, 1.000] | 2 x 3 (of 3 cases run) | 6 of 7 (0) |" in text
     assert "a rank correlation needs 3 with CVs and gains that are not all equal" in text  # every CV here is 0.3
 
 
@@ -376,10 +376,26 @@ def test_the_omiga_count_claim_reads_the_papers_table_the_same_way_and_waits_for
             write_run(tmp_path, f"omiga_coda__{task}__{dataset}__0", task, dataset, 0, [100, 200, 400], True)
     text, _, _ = results.report(str(tmp_path), reps=100)
     assert (
-        "| ahead in 12, behind in 0 of 12 cases (mean over seeds); the paper's Table 1 read the same way: ahead in "
-        "7, behind in 5; the sign of the gain agrees with the paper's in 7 of the 12 | 12 x 1 | open: 12 of the 12 "
-        "cases have fewer than the paper's three seeds |" in text
+        "| ahead in 12, behind in 0, tied in 0 of 12 cases (mean gap over the same-seed, same-rollout pairs; a tie "
+        "within 2 standard errors); the paper's Table 1 read by sign: ahead in 7, behind in 5; ours agrees with the "
+        "paper's sign in 7 of the 12 | 12 x 1 | open: 12 of the 12 cases have fewer than the paper's three seeds |"
+        in text
     )
+
+
+def test_a_count_calls_a_gap_within_the_evaluation_noise_a_tie_and_pairs_only_matched_seeds(tmp_path):
+    """Evaluations of 32 episodes with std 10: a score's standard error is 1.02, a gap's 1.44, so a gap of 2 is a
+    tie and one of 100 is not; a +CODA seed whose baseline seed trained on another rollout pairs with nothing."""
+    for task, gain in (("hop", 2), ("ant", 100), ("hc", -100)):
+        for dataset in ("e", "m", "mr", "me"):
+            write_run(tmp_path, f"omiga__{task}__{dataset}__0", task, dataset, 0, [100, 200, 300], False)
+            write_run(tmp_path, f"omiga_coda__{task}__{dataset}__0", task, dataset, 0, [100, 200, 300 + gain], True)
+            write_run(
+                tmp_path, f"omiga_coda__{task}__{dataset}__1", task, dataset, 1, [9000] * 3, True, dataset_mean=999.0
+            )  # no baseline on its rollout: left out of the count
+    text, _, _ = results.report(str(tmp_path), reps=100)
+    assert "| ahead in 4, behind in 4, tied in 4 of 12 cases" in text
+    assert results.tie_or_sign(2.0, 1.44) == 0 and results.tie_or_sign(-3.0, 1.44) == -1
 
 
 def test_the_same_results_give_the_same_bytes(study):
@@ -444,12 +460,13 @@ def test_cases_with_one_seed_do_not_take_the_interval_from_cases_with_three(stud
         write_run(study, f"b3c_coda__{task}__{dataset}__0", task, dataset, 0, [100, 200, 400], True)
     table = results.by_case(results.read_runs(str(study)))
     improvement = results.improvements(table, 100)
-    assert "| partial, X = B3C | 1.000 [1.000, 1.000] | 2 x 3 (of 9 cases run) | 13 of 13 |" in results.aggregates(
+    assert "| partial, X = B3C | 1.000 [1.000, 1.000] | 2 x 3 (of 9 cases run) | 13 of 13 (0) |" in results.aggregates(
         table, 100, improvement
     )
     text, _, _ = results.report(str(study), reps=100)
     assert (
-        "same-seed pairs | 2 x 3 (of 9 cases run) | open: 9 of 21 cases run; so far reproduced (a clear gain) |" in text
+        "same-seed pairs, 0 tied | 2 x 3 (of 9 cases run) | open: 9 of 21 cases run; so far reproduced (a clear gain) |"
+        in text
     )
 
 
@@ -457,7 +474,12 @@ def test_interval_verdict_names_what_the_interval_measures():
     # a probability of improvement against 0.5, a rank correlation against 0
     assert results.interval_verdict({"lo": 0.6, "hi": 0.9}, 0.5, 3, 3, True) == "reproduced (a clear gain)"
     assert results.interval_verdict({"lo": 0.1, "hi": 0.4}, 0.5, 3, 3, False) == "not reproduced (a clear loss)"
-    assert results.interval_verdict({"lo": 0.3, "hi": 0.7}, 0.5, 3, 3, False) == "reproduced (no clear effect)"
+    assert results.interval_verdict({"lo": 0.42, "hi": 0.58}, 0.5, 3, 3, False) == (
+        "reproduced (no gain: the interval lies inside [0.4, 0.6])"
+    )
+    wide = "inconclusive (the interval includes 0.5 and reaches beyond [0.4, 0.6])"
+    assert results.interval_verdict({"lo": 0.3, "hi": 0.7}, 0.5, 3, 3, False) == wide  # underpowered, not "no gain"
+    assert results.interval_verdict({"lo": 0.0, "hi": 1.0}, 0.5, 3, 3, True) == wide
     correlation = {"lo": 0.02, "hi": 0.96}
     assert (
         results.interval_verdict(correlation, 0.0, 12, 18, True, effect="correlation")
@@ -465,11 +487,15 @@ def test_interval_verdict_names_what_the_interval_measures():
     )
     assert (
         results.interval_verdict({"lo": -0.3, "hi": 0.8}, 0.0, 18, 18, True, effect="correlation")
-        == "not reproduced (no clear correlation)"
+        == "inconclusive (the interval includes 0 and reaches beyond [-0.2, 0.2])"
+    )
+    assert (
+        results.interval_verdict({"lo": -0.1, "hi": 0.15}, 0.0, 18, 18, True, effect="correlation")
+        == "not reproduced (no correlation: the interval lies inside [-0.2, 0.2])"
     )
     # every case run, but not every case on the paper's three seeds: still open
     assert (
         results.interval_verdict({"lo": -0.3, "hi": 0.8}, 0.0, 18, 18, True, effect="correlation", few_seeds=12)
         == "open: 12 of the 18 cases have fewer than the paper's three seeds; "
-        "so far not reproduced (no clear correlation)"
+        "so far inconclusive (the interval includes 0 and reaches beyond [-0.2, 0.2])"
     )

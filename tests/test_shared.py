@@ -95,14 +95,14 @@ def test_divergence_stops_clearly_and_published_files_train(tiny_hck1, tmp_path,
     """A diverging run stops with one message and saves nothing. A file as OMIGA publishes it (s and o both
     per-agent z-scored, (T, 6, 23)) trains from the command line, and evaluation feeds the policies the same
     convention; omiga_coda.py also trains on an OG-MARL Vault (`--dataset <name>.vlt/<uid>`) as flashbax writes one."""
-    from test_data import omiga_vault
+    from test_data import published_vault
 
     path = str(tmp_path / "HalfCheetah-v2-6x1-expert.hdf5")
     fields, _ = write_omiga(path, T=300)
     jobs = [[diverging_run(tiny_hck1), None], [short_run(path, "--run-name", "p"), None]]
     if script == "omiga_coda.py":
         vault = str(tmp_path / "hc_expert.vlt" / "20240101")
-        omiga_vault(vault, fields)
+        published_vault(vault, "hc", T=300)  # in OG-MARL's published layout
         jobs.append([short_run(vault), None])
     diverged, published, *from_vault = run_warm(script, jobs, tmp_path)
 
