@@ -1,11 +1,12 @@
 """What a trained actor's messages carry: evaluate a saved actor of either algorithm (b3c_coda.py or omiga_coda.py,
 read from the file) as trained or with what the agents hear replaced (the message ablation), and draw where
-each agent's attention goes (Eq. 5's weights).
+each agent's attention goes (Eq. 5's weights), and probe whether the messages carry what an agent cannot observe.
 
     python messages.py runs/b3c_coda__hc-k1__e-m2__0/model.pt                  # the return, messages as trained
     python messages.py results/b3c_coda__hc-k1__e-m2__0/actor.pt --messages own others-shuffled self-only
     python messages.py results/b3c_coda__hc-k1__e-m2__0/actor.pt --attention-map attention.png
     python messages.py runs/b3c__hc-k1__e-m2__0/model.pt --capture-video    # an mp4 of the first episode
+    python messages.py results/b3c_coda__hc-k1__e-m2__0/actor.pt --probe probe.json   # what the messages carry
 
 The ablation keeps every agent's own message c^i and replaces only what the others send; the training scripts'
 evaluate() runs the episodes, with the replacement hooked onto the actor's communication module.
@@ -49,6 +50,10 @@ class Args:
     (own messages), and each agent's attention entropy"""
     capture_video: bool = False
     """an mp4 of the first episode of each evaluation, under videos/ beside the model file"""
+    probe: str = ""
+    """write to this JSON, per agent, how well ridge regression predicts the state entries the agent does not
+    observe from its observation alone and with its policy layer's message input (held-out R^2, the last quarter
+    of the evaluation episodes), with a bootstrap interval of the difference over those episodes"""
     device: str = "auto"
     """cpu, cuda, or auto (cuda when available)"""
     threads: int = 0
@@ -142,19 +147,32 @@ def evaluate(module, actor, saved: dict, episodes: int, seed: int, device, messa
             hook.remove()
 
 
-def attention_over_episodes(actor, task: str, episodes: int, seed: int, device, obs_convention: str) -> torch.Tensor:
-    """Eq. 5's weights at every step of every evaluation episode while it runs: (steps x episodes, N, N), row i
-    what agent i listens to. The episodes are those of evaluate()."""
-    weights, running = [], []
+def record_episodes(actor, task: str, episodes: int, seed: int, device, obs_convention: str) -> dict:
+    """Every step of evaluate()'s episodes, while each runs: what each agent observes ("obs", (R, N, obs_dim)) and
+    the global state ("state", (R, S)), what its policy layer reads besides its own encoding ("message": the
+    communication module's output, (R, N, d_k); for an actor without one, the policy layer's output, (R, N, hidden)),
+    Eq. 5's weights of a communicating actor ("attention", (R, N, N)), and each row's episode ("episode", (R,))."""
+    steps = {"obs": [], "state": [], "encoding": [], "message": [], "attention": [], "episode": []}
 
-    def record_weights(comm, inputs):  # the module's input is every agent's encoding e
-        weights.append(attend(comm, *own_messages(comm, inputs[0]))[1].cpu())
+    def record_attention(comm, inputs):  # the module's input is every agent's encoding e
+        steps["attention"].append(attend(comm, *own_messages(comm, inputs[0]))[1].cpu())
 
-    recorder = actor.comm.register_forward_pre_hook(record_weights)
+    def record_message(module, inputs, output):
+        steps["message"].append(output.cpu())
+
+    def record_encoding(module, inputs, output):
+        steps["encoding"].append(output.cpu())
+
+    hooks = [actor.comm.register_forward_pre_hook(record_attention), actor.comm.register_forward_hook(record_message)] \
+        if actor.comm is not None else [actor.policy_layer.register_forward_hook(record_message)]
+    hooks.append(actor.encoder.register_forward_hook(record_encoding))
     env = envs.make(task, episodes, seed=envs.evaluation_seed(seed))
     obs, state = env.reset()
-    done = np.zeros(episodes, bool)
+    done, running = np.zeros(episodes, bool), []
     while not done.all():
+        steps["obs"].append(torch.as_tensor(obs))  # what the agents observe, before any published transform
+        steps["state"].append(torch.as_tensor(state))
+        steps["episode"].append(torch.arange(episodes))
         if obs_convention != "raw":  # the published data's: omiga_obs of the state, as the official code
             obs = data.observation(state, env.n_agents, obs_convention)
         with torch.no_grad():
@@ -163,8 +181,68 @@ def attention_over_episodes(actor, task: str, episodes: int, seed: int, device, 
         obs, state, _, terminated, truncated, _ = env.step(action)
         done |= terminated | truncated
     env.close()
-    recorder.remove()
-    return torch.cat([w[r] for w, r in zip(weights, running)])
+    for hook in hooks:
+        hook.remove()
+    return {name: torch.cat([x[r] for x, r in zip(values, running)]).numpy() for name, values in steps.items()
+            if values}
+
+
+def unobserved(task: str) -> list[np.ndarray] | None:
+    """Per agent, the state indices its observation leaves out (MaMuJoCo's K-hop views); None where every agent
+    observes the whole state. Predator-prey's views change with the distances: not a fixed set of indices."""
+    env = envs.make(task, 1)
+    if envs.parse_task(task)[0] == "pp":
+        raise ValueError(f"--probe: {task}'s views depend on the distances (no fixed unobserved part of the state)")
+    hidden = [np.setdiff1d(np.arange(env.state_dim), view) for view in env.obs_index]
+    return None if all(len(h) == 0 for h in hidden) else hidden
+
+
+def ridge_r2(train_x, train_y, test_x, test_y, penalty: float = 1e-2) -> np.ndarray:
+    """Held-out R^2 of each test row group's fit: ridge regression of y on x (both standardised on the training
+    rows; penalty on the standardised weights), scored on the test rows as 1 - SSE / SST pooled over y's columns,
+    SST about the training mean. Returns the per-row squared errors and squared deviations, summed over columns,
+    so that resampled rows give resampled R^2."""
+    mean_x, std_x = train_x.mean(0), train_x.std(0) + 1e-8
+    mean_y, std_y = train_y.mean(0), train_y.std(0) + 1e-8
+    X = np.c_[(train_x - mean_x) / std_x, np.ones(len(train_x))]
+    Y = (train_y - mean_y) / std_y
+    weights = np.linalg.solve(X.T @ X + penalty * len(X) * np.eye(X.shape[1]), X.T @ Y)
+    predicted = np.c_[(test_x - mean_x) / std_x, np.ones(len(test_x))] @ weights
+    target = (test_y - mean_y) / std_y
+    return np.stack([((target - predicted) ** 2).sum(1), (target**2).sum(1)])  # (2, rows): SSE, SST
+
+
+def probe(recording: dict, hidden: list[np.ndarray], test_fraction: float = 0.25, reps: int = 1000) -> list[dict]:
+    """Per agent i: how well the unobserved part of the state is predicted, on held-out episodes (the last
+    quarter by index), from (a) o^i alone and (b) o^i with the message input of its policy layer, and, as the
+    control, from (c) o^i with the agent's own encoding e^i (256 nonlinear features of o^i alone) and (d) all three:
+    a rich function of o^i can predict much of the rest (the gait couples the joints), so the messages carry what
+    o^i does not only where (d) clears (c). R^2 of each, and the gains (b) - (a) and (d) - (c) with 95 % bootstrap
+    intervals over the held-out episodes."""
+    episode = recording["episode"]
+    test = episode >= np.quantile(np.unique(episode), 1 - test_fraction)
+    rng, results = np.random.default_rng(0), []
+    test_episodes = np.unique(episode[test])
+    by_episode = [np.flatnonzero(episode[test] == e) for e in test_episodes]
+    for i, columns in enumerate(hidden):
+        obs, message, target = recording["obs"][:, i], recording["message"][:, i], recording["state"][:, columns]
+        encoding = recording["encoding"][:, i]
+        features = (obs, np.c_[obs, message], np.c_[obs, encoding], np.c_[obs, encoding, message])
+        fits = [ridge_r2(x[~test], target[~test], x[test], target[test]) for x in features]
+
+        def gains(rows):  # (b) - (a), (d) - (c)
+            a, b, c, d = (1 - fit[0][rows].sum() / fit[1][rows].sum() for fit in fits)
+            return b - a, d - c
+
+        resampled = np.array([gains(np.concatenate([by_episode[k] for k in pick]))
+                              for pick in (rng.integers(len(by_episode), size=len(by_episode)) for _ in range(reps))])
+        (lo, beyond_lo), (hi, beyond_hi) = np.percentile(resampled, [2.5, 97.5], axis=0)
+        a, b, c, d = (float(1 - fit[0].sum() / fit[1].sum()) for fit in fits)
+        results.append({"agent": i, "unobserved": len(columns), "r2_obs": a, "r2_obs_and_message": b,
+                        "difference": b - a, "lo": float(lo), "hi": float(hi), "r2_obs_and_own_encoding": c,
+                        "r2_all": d, "beyond_own_encoding": d - c, "beyond_lo": float(beyond_lo),
+                        "beyond_hi": float(beyond_hi)})
+    return results
 
 
 def draw_attention_map(path: str, weights: np.ndarray, entropy: np.ndarray, names: list[str], title: str):
@@ -225,8 +303,26 @@ def main(args: Args):
         if frames:
             name = f"{os.path.splitext(os.path.basename(args.model))[0]}_messages_{messages}.mp4"
             record.write_video(os.path.join(os.path.dirname(os.path.abspath(args.model)), "videos", name), frames, task)
+    if args.probe:
+        hidden = unobserved(task)
+        if hidden is None:
+            print(f"--probe: on {task} every agent observes the whole state: nothing is unobserved to probe for")
+            record.write_text_atomic(args.probe, json.dumps({"model": args.model, "task": task, "unobserved": None}))
+        else:
+            recording = record_episodes(actor, task, episodes, args.seed, device, saved["obs_convention"])
+            agents = probe(recording, hidden)
+            for a in agents:
+                print(f"agent {a['agent']}: R^2 of its {a['unobserved']} unobserved state entries from o^i "
+                      f"{a['r2_obs']:.3f}, from o^i and the message input {a['r2_obs_and_message']:.3f} (difference "
+                      f"{a['difference']:+.3f} [{a['lo']:+.3f}, {a['hi']:+.3f}]); from o^i and its own encoding "
+                      f"{a['r2_obs_and_own_encoding']:.3f}, and the message beside them {a['r2_all']:.3f} (difference "
+                      f"{a['beyond_own_encoding']:+.3f} [{a['beyond_lo']:+.3f}, {a['beyond_hi']:+.3f}])")
+            record.write_text_atomic(args.probe, json.dumps({"model": args.model, "task": task, "episodes": episodes,
+                                                             "seed": args.seed, "communicates": actor.comm is not None,
+                                                             "agents": agents}, indent=1))
     if args.attention_map:
-        weights = attention_over_episodes(actor, task, episodes, args.seed, device, saved["obs_convention"])
+        weights = torch.as_tensor(record_episodes(actor, task, episodes, args.seed, device,
+                                                  saved["obs_convention"])["attention"])
         entropy = -(weights * weights.clamp_min(1e-12).log()).sum(-1).mean(0)  # per receiving agent, in nats
         draw_attention_map(args.attention_map, weights.mean(0).numpy(), entropy.numpy(), envs.agent_names(task),
                            f"{run_folder_name(args.model)}: {episodes} episodes")

@@ -33,6 +33,7 @@ class Run:
     record: dict  # run.json
     evaluations: list  # (iteration, return mean, return std, normalised score), checked by read_metrics
     messages: dict  # messages.json ({} if absent)
+    probe: dict = None  # probe.json (messages.py --probe; None if absent)
 
     @property
     def args(self) -> dict:
@@ -110,11 +111,14 @@ def read_run(folder: str) -> Run:
         raise ValueError(f"{folder}: not a run record ({type(error).__name__}: {error})") from None
     if record.get("script") not in ("b3c_coda.py", "omiga_coda.py"):
         raise ValueError(f"{path}: written by {record.get('script')!r}, not b3c_coda.py or omiga_coda.py")
-    messages = {}
+    messages, probe = {}, None
     if os.path.exists(os.path.join(folder, "messages.json")):
         with open(os.path.join(folder, "messages.json")) as f:
             messages = json.load(f)
-    return Run(os.path.basename(folder), record, evaluations, messages)
+    if os.path.exists(os.path.join(folder, "probe.json")):
+        with open(os.path.join(folder, "probe.json")) as f:
+            probe = json.load(f)
+    return Run(os.path.basename(folder), record, evaluations, messages, probe)
 
 
 def read_runs(root: str = RESULTS) -> list[Run]:
@@ -427,6 +431,47 @@ def message_table(runs: list[Run], table: dict) -> str:
             f"| {r.name} | {observability} | {f'{base[0]:.1f}' if base else '-'} | " + " | ".join(cells) + " |"
         )
     return "\n".join(lines) + "\n"
+
+
+PROBE_TEXT = """
+**A probe of what the messages carry** (`python messages.py <actor> --probe probe.json`). Each committed
+partially observable MuJoCo +CODA actor's 32 evaluation episodes are recorded; for every agent i a ridge
+regression, fitted on the first 24 episodes and scored on the last 8, predicts the state entries that o^i leaves
+out (the joints beyond its K-hop view) from (a) o^i alone, (b) o^i with the communication module's output that
+its policy layer reads, (c) o^i with its own encoding e^i (256 nonlinear features of o^i alone) and (d) all three.
+R^2 is the mean over the agents; a gain's bracket holds the lowest of the agents' 95 % bootstrap lower bounds
+(over the held-out episodes), and the last column counts the agents whose (d) - (c) interval lies above 0.
+The control (c) matters: a running gait couples the joints, so features of an agent's own joints predict much
+of the others'. Only (d) - (c) says that the 8 numbers an agent hears hold, linearly, something about the joints
+it cannot see that its own observation does not. What the probe does not show: that the policy uses it (the
+ablation above asks that), or what a nonlinear read-out would find. The swimmer's actors (trained in its earlier
+joint axes) and predator-prey (whose unobserved part changes with the distances) are not probed.
+
+"""
+
+
+def probe_table(runs: list[Run]) -> str:
+    probed = sorted((r for r in runs if r.probe and r.probe.get("agents")), key=lambda r: r.name)
+    if not probed:
+        return ""
+    lines = [
+        "| run | R^2 (a) o^i | (b) o^i + message | gain (b) - (a) | (c) o^i + own encoding | (d) all | "
+        "gain (d) - (c) | agents with (d) - (c) above 0 |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in probed:
+        agents = r.probe["agents"]
+
+        def mean(key):
+            return float(np.mean([a[key] for a in agents]))
+
+        lines.append(
+            f"| {r.name} | {mean('r2_obs'):.3f} | {mean('r2_obs_and_message'):.3f} | {mean('difference'):+.3f} "
+            f"[{min(a['lo'] for a in agents):+.3f}] | {mean('r2_obs_and_own_encoding'):.3f} | {mean('r2_all'):.3f} | "
+            f"{mean('beyond_own_encoding'):+.3f} [{min(a['beyond_lo'] for a in agents):+.3f}] | "
+            f"{sum(a['beyond_lo'] > 0 for a in agents)} of {len(agents)} |"
+        )
+    return PROBE_TEXT + "\n".join(lines) + "\n"
 
 
 def rerun_table(runs: list[Run], reruns: list[Run]) -> str:
@@ -1025,6 +1070,7 @@ def report(root: str = RESULTS, reps: int = 2000) -> str:
             "\n## What the messages carry\n\n",
             MESSAGES_TEXT,
             message_table(runs + reruns, table),
+            probe_table(runs + reruns),
             rerun_table(runs, reruns),
             "\n## Other settings\n\n",
             settings_table(table),

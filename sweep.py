@@ -457,6 +457,7 @@ def status(spec: Spec, workdir: str, results_dir: str, iterations: int) -> str:
 def run_one(spec: Spec, workdir: str, results_dir: str, iterations: int, eval_every: int, eval_episodes: int) -> dict:
     """Train (or resume) one run under workdir/runs/, then collect it. Never raises: a failure comes back with
     its log's tail. The training script decides whether the run is finished (its final checkpoint is written)."""
+    sys.path.insert(0, ROOT)  # a Slurm job starts in the submission folder: the project's modules from its root
     run_dir = os.path.join(workdir, "runs", spec.name)
     log_path = os.path.join(workdir, "logs", f"{spec.name}.log")
     os.makedirs(os.path.dirname(log_path), exist_ok=True)
@@ -638,8 +639,19 @@ def main(args: Args) -> int:
             [args.eval_every] * n,
             [args.eval_episodes] * n,
         )
-        for done, job in enumerate(jobs, 1):
-            result = job.result()
+        print(f"submitted {n} jobs, ids {', '.join(job.job_id for job in jobs)}; their logs: "
+              f"{executor.folder}", flush=True)
+        names = {job.job_id: spec.name for job, spec in zip(jobs, todo)}
+        from submitit.helpers import as_completed as jobs_as_completed
+
+        for done, job in enumerate(jobs_as_completed(jobs), 1):  # as each job ends, whatever its end
+            try:
+                result = job.result()
+            except Exception as error:  # a job that ended without a result: killed, out of memory, a lost node
+                tail = "".join((job.stderr() or "").splitlines(keepends=True)[-15:])
+                result = {"name": names[job.job_id], "ok": False, "seconds": 0.0,
+                          "tail": f"job {job.job_id} ended in state {job.state} without a result "
+                                  f"({type(error).__name__})\n{tail}"}
             seconds.append(result["seconds"])
             failed += not result["ok"]
             report(result, done, n, seconds, min(args.slurm_parallelism, n), start)

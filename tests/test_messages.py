@@ -2,14 +2,18 @@
 communication module, and a saved actor of either script evaluates from the command line to what its run
 evaluated."""
 
+import json
 import os
 
+import numpy as np
 import pytest
 import torch
-
+from conftest import run_warm
 
 import b3c_coda
+import envs
 import messages
+import record
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -110,3 +114,60 @@ def test_attention_weights_are_the_ones_the_module_uses():
             v = c @ comm.query_key_value.weight.split(4)[2].T
             expected = torch.nn.functional.layer_norm(c + weights @ v, (4,), comm.norm.weight, comm.norm.bias)
             torch.testing.assert_close(comm(e), expected)
+
+
+def synthetic_recording(message_of_hidden: bool, episodes=40, steps=50, seed=0):
+    """Two agents; agent i observes 3 state entries and not the other 2, which its message encodes (linearly, with
+    a little noise) or not at all (noise)."""
+    rng = np.random.default_rng(seed)
+    rows = episodes * steps
+    state = rng.normal(size=(rows, 5))
+    obs = np.stack([state[:, :3], state[:, :3]], 1)
+    hidden = state[:, 3:]
+    message = hidden @ rng.normal(size=(2, 4)) + 0.05 * rng.normal(size=(rows, 4)) if message_of_hidden else \
+        rng.normal(size=(rows, 4))
+    encoding = np.tanh(state[:, :3] @ rng.normal(size=(3, 16)))  # rich features of the observation alone
+    return {"obs": obs, "state": state, "message": np.stack([message, message], 1),
+            "encoding": np.stack([encoding, encoding], 1), "episode": np.repeat(np.arange(episodes), steps)}
+
+
+def test_the_probe_finds_what_a_message_carries_and_nothing_in_noise():
+    hidden = [np.array([3, 4]), np.array([3, 4])]
+    carried = messages.probe(synthetic_recording(True), hidden, reps=200)
+    noise = messages.probe(synthetic_recording(False), hidden, reps=200)
+    for agent in carried:
+        assert abs(agent["r2_obs"]) < 0.05 and agent["r2_obs_and_message"] > 0.98 and agent["lo"] > 0.9
+        assert abs(agent["r2_obs_and_own_encoding"]) < 0.05  # the control: o^i's own features know nothing of it
+        assert agent["beyond_lo"] > 0.9  # the message carries it beyond them
+    for agent in noise:
+        assert abs(agent["r2_obs_and_message"]) < 0.05 and agent["lo"] < 0 < agent["hi"]
+        assert agent["beyond_lo"] < 0.02
+
+
+def test_the_probe_knows_what_each_view_leaves_out_and_says_so_where_nothing_is(tmp_path):
+    hidden = messages.unobserved("hc-k0")
+    env = envs.make("hc-k0", 1)
+    for view, left_out in zip(env.obs_index, hidden):
+        assert not set(view) & set(left_out) and set(view) | set(left_out) == set(range(env.state_dim))
+    assert messages.unobserved("hc") is None
+    torch.manual_seed(0)
+    actor = b3c_coda.Actor(6, 17, 1, 16, comm=True)
+    model = {"n_agents": 6, "obs_dim": 17, "act_dim": 1, "obs_convention": "raw", "dataset_return_mean": 1.0}
+    record.save_model(str(tmp_path / "model.pt"), "b3c_coda.py", actor, b3c_coda.Args(task="hc", hidden=16), model, 1)
+    (code, out, err), = run_warm("messages.py", [[[str(tmp_path / "model.pt"), "--eval-episodes", "2", "--probe",
+                                                   str(tmp_path / "probe.json"), "--threads", "1"], None]], tmp_path)
+    assert code == 0 and "nothing is unobserved" in out, err
+    assert json.load(open(tmp_path / "probe.json"))["unobserved"] is None
+
+
+def test_a_probe_of_a_partially_observable_actor_runs_from_the_command_line(tmp_path):
+    torch.manual_seed(0)
+    actor = b3c_coda.Actor(6, 2, 1, 16, comm=True)
+    model = {"n_agents": 6, "obs_dim": 2, "act_dim": 1, "obs_convention": "raw", "dataset_return_mean": 1.0}
+    record.save_model(str(tmp_path / "model.pt"), "b3c_coda.py", actor, b3c_coda.Args(task="hc-k0", hidden=16), model,
+                      1)
+    (code, out, err), = run_warm("messages.py", [[[str(tmp_path / "model.pt"), "--eval-episodes", "4", "--probe",
+                                                   str(tmp_path / "probe.json"), "--threads", "1"], None]], tmp_path)
+    assert code == 0, err
+    agents = json.load(open(tmp_path / "probe.json"))["agents"]
+    assert len(agents) == 6 and all(a["unobserved"] == 15 and a["lo"] <= a["difference"] <= a["hi"] for a in agents)

@@ -499,3 +499,25 @@ def test_interval_verdict_names_what_the_interval_measures():
         == "open: 12 of the 18 cases have fewer than the paper's three seeds; "
         "so far inconclusive (the interval includes 0 and reaches beyond [-0.2, 0.2])"
     )
+
+
+def test_a_committed_probe_is_a_row_of_the_message_section(tmp_path):
+    write_run(tmp_path, "b3c__hc-k0__e__0", "hc-k0", "e", 0, [100, 200, 300], False)
+    write_run(tmp_path, "b3c_coda__hc-k0__e__0", "hc-k0", "e", 0, [100, 200, 300], True)
+    agent = {
+        "r2_obs": 0.4,
+        "r2_obs_and_message": 0.7,
+        "difference": 0.3,
+        "lo": 0.25,
+        "hi": 0.35,
+        "r2_obs_and_own_encoding": 0.75,
+        "r2_all": 0.76,
+        "beyond_own_encoding": 0.01,
+        "beyond_lo": -0.01,
+        "beyond_hi": 0.03,
+    }
+    (tmp_path / "b3c_coda__hc-k0__e__0" / "probe.json").write_text(json.dumps({"agents": [agent, agent]}))
+    text, _, _ = results.report(str(tmp_path), reps=50)
+    assert (
+        "| b3c_coda__hc-k0__e__0 | 0.400 | 0.700 | +0.300 [+0.250] | 0.750 | 0.760 | +0.010 [-0.010] | 0 of 2 |" in text
+    )

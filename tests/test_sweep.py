@@ -146,8 +146,8 @@ def test_a_failed_run_is_reported_and_the_rest_go_on(tiny_pp, tmp_path, capsys):
 
 
 def test_submitit_local_executor_runs_the_same_grid(tiny_pp, tmp_path):
-    """The path a Slurm launch takes (a submitit job array), on submitit's local executor; in its own process,
-    since submitit's logging holds on to the streams it was imported with."""
+    """The path a Slurm launch takes (a submitit job array), on submitit's local executor, started outside the
+    repository root; in its own process, since submitit's logging holds on to the streams it was imported with."""
     pytest.importorskip("submitit")
     result = subprocess.run(
         [
@@ -177,9 +177,10 @@ def test_submitit_local_executor_runs_the_same_grid(tiny_pp, tmp_path):
         capture_output=True,
         text=True,
         timeout=600,
+        cwd=tmp_path,  # outside the repository root, where a cluster user may well start it
     )
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "b3c__pp-0.5__pp-tiny.npz__0: score" in result.stdout
+    assert "b3c__pp-0.5__pp-tiny.npz__0: score" in result.stdout and "submitted 1 jobs, ids " in result.stdout
     assert (tmp_path / "results" / "b3c__pp-0.5__pp-tiny.npz__0" / "metrics.csv").exists()
 
 
