@@ -334,6 +334,11 @@ def rliable_estimates(scores, function, reps: int):
     return np.ravel(point["x"]), np.asarray(interval["x"]).reshape(2, -1)
 
 
+def mean_gain(coda: np.ndarray, base: np.ndarray) -> float:
+    """The effect size beside a probability of improvement: mean normalised score of X+CODA minus X's."""
+    return float(np.mean(coda) - np.mean(base))
+
+
 def improvements(table: dict, reps: int) -> dict:
     """(observability, family) -> P(X+CODA > X), its interval, the block's size, the cases run (the block's and
     those with fewer seeds), and the same-seed pairs won."""
@@ -344,10 +349,16 @@ def improvements(table: dict, reps: int) -> dict:
         (p,), ((lo,), (hi,)) = rliable_estimates(
             (scores[f"{family}_coda"], scores[family]), metrics.probability_of_improvement, reps
         )
+        (gain,), ((gain_lo,), (gain_hi,)) = rliable_estimates(
+            (scores[f"{family}_coda"], scores[family]), mean_gain, reps
+        )
         out[(observability, family)] = {
             "p": float(p),
             "lo": float(lo),
             "hi": float(hi),
+            "gain": float(gain),
+            "gain_lo": float(gain_lo),
+            "gain_hi": float(gain_hi),
             "cases": len(cases),
             "seeds": scores[family].shape[0],
             "run": len(cases_run(table, family, observability)),
@@ -388,15 +399,56 @@ def aggregates(table: dict, reps: int, improvement: dict) -> str:
             )
     lines += [
         "",
-        "| observability | probability of improvement P(X+CODA > X) [95 % CI] | cases x seeds | "
-        "same-seed pairs won by X+CODA (tied) |",
-        "|---|---|---|---|",
+        "| observability | probability of improvement P(X+CODA > X) [95 % CI] | mean normalised gain [95 % CI] | "
+        "cases x seeds | same-seed pairs won by X+CODA (tied) |",
+        "|---|---|---|---|---|",
     ]
     for (observability, family), e in improvement.items():
         lines.append(
             f"| {observability}, X = {LABELS[family]} | {e['p']:.3f} {interval(e['lo'], e['hi'], e['seeds'])} | "
+            f"{e['gain']:+.3f} {interval(e['gain_lo'], e['gain_hi'], e['seeds'])} | "
             f"{block_size(e)} | {e['pairs'][0]} of {e['pairs'][2]} ({e['pairs'][1]}) |"
         )
+    return "\n".join(lines) + "\n" + gains_beside_the_papers(table)
+
+
+def gains_beside_the_papers(table: dict) -> str:
+    """Per partially observable B3C case, our communication gain beside the paper's, and whether B3C falls below
+    the dataset's mean return, the paper's account of the largest gains (Sec. 4.3.1)."""
+    lines = [
+        "",
+        "Per case under partial observability, B3C+CODA's gain over B3C (mean over seeds; ours at 1e5 iterations on "
+        "our datasets, the paper's at 1e6 on its own), and B3C's score over the dataset's mean return (below 1: "
+        "the baseline falls below the data, where the paper places communication's largest gains):",
+        "",
+        "| case | seeds | our gain | the paper's gain | our B3C / dataset mean |",
+        "|---|---|---|---|---|",
+    ]
+    for key, columns in protocol_rows(table).items():
+        base, coda = columns.get("b3c"), columns.get("b3c_coda")
+        if key[0] in FULLY_OBSERVABLE or not base or not coda:
+            continue
+        paper = PAPER_TABLE_1.get(key)
+        cited = f"{paper[3][0] - paper[1][0]:+.1f}" if paper else "-"
+        gain = np.mean([r.score for r in coda]) - np.mean([r.score for r in base])
+        below = np.mean([r.normalised for r in base])
+        lines.append(
+            f"| {key[0]} {key[1]} | {min(len(base), len(coda))} | {gain:+.1f} | {cited} | {below:.2f}"
+            f"{' (below)' if below < 1 else ''} |"
+        )
+    rows = lines[5:]
+    if not rows:
+        return ""
+    below = sum("(below)" in row for row in rows)
+    lines += [
+        "",
+        f"Our B3C falls below its dataset's mean return in {below} of these {len(rows)} cases"
+        + (
+            ": the paper's account of its largest gains, B3C falling below the data, does not occur here."
+            if below == 0
+            else "."
+        ),
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -934,7 +986,8 @@ def claims(table: dict, improvement: dict, alpha_runs: dict, table_2: dict, corr
     def improvement_row(claim, key, of, gain_expected):
         e = improvement.get(key)
         evidence = (
-            f"P(X+CODA > X) = {e['p']:.3f} {interval(e['lo'], e['hi'], e['seeds'])}; X+CODA ahead in {e['pairs'][0]} "
+            f"P(X+CODA > X) = {e['p']:.3f} {interval(e['lo'], e['hi'], e['seeds'])}, mean normalised gain "
+            f"{e['gain']:+.3f} {interval(e['gain_lo'], e['gain_hi'], e['seeds'])}; X+CODA ahead in {e['pairs'][0]} "
             f"of {e['pairs'][2]} same-seed pairs, {e['pairs'][1]} tied"
             if e
             else "-"

@@ -12,6 +12,11 @@ import pytest
 import results
 
 
+def has_row(text, start, end):
+    """A row of the report that starts and ends so, whatever lies between (the mean gain's column)."""
+    return any(line.startswith(start) and line.endswith(end) for line in text.splitlines())
+
+
 def write_run(
     root,
     name,
@@ -130,7 +135,7 @@ def test_report_tables_and_aggregates(study):
     mean, std = sum(coda) / 3, (sum((c - sum(coda) / 3) ** 2 for c in coda) / 2) ** 0.5  # the sample std
     row = next(line for line in text.splitlines() if line.startswith("| hc-k1 e-m2 | 1000.0 / 2000.0 |"))
     assert f"{mean:.1f} +- {std:.1f} (3)" in row and "3320.6 +- 319.2" in row  # ours beside the paper's
-    assert "| partial, X = B3C | 1.000 [1.000, 1.000] | 2 x 3 | 6 of 6 (0) |" in text  # B3C+CODA wins every pair
+    assert has_row(text, "| partial, X = B3C | 1.000 [1.000, 1.000] | ", "| 2 x 3 | 6 of 6 (0) |")  # wins every pair
     assert "| b3c_coda__hc-k1__e-m2__0 | partial | 1100.0 | 3000.0 | 1500.0 | 2500.0 | - | - | - |" in text
     assert "Unfinished: b3c_coda__hc-k1__e-m1__0 (20,000 iterations)" in text
     row = next(line for line in text.splitlines() if line.startswith("| hc-k1 e-m1 |"))  # a cut-off run: not run
@@ -146,9 +151,12 @@ def test_report_tables_and_aggregates(study):
     assert "| tier2 | 6/24 | B3C hc-k1 e | B3C hc e (0/6), " in text
     assert "| B3C | hc-k1 m2 | alpha8.0 |" in text
     claims = text.split("## The paper's claims")[1].split("## Protocol")[0]
+    # mean normalised gain, by hand: e-m2 (3000 + 10 s) / 1000 - (1100 + s / 3) / 1000 over s = 0, 1, 2 is 1.90967;
+    # e (700 - 600) / 3 / 1000 = 0.03333; their mean 0.9715
     assert (
         "| Under partial observability communication improves B3C (Sec. 4.2, 4.3.1, Fig. 4) | P(X+CODA > X) = 1.000 "
-        "[1.000, 1.000]; X+CODA ahead in 6 of 6 same-seed pairs, 0 tied | 2 x 3 | open: 2 of 21 cases run; so far "
+        "[1.000, 1.000], mean normalised gain +0.972 [0.968, 0.976]; X+CODA ahead in 6 of 6 same-seed pairs, 0 tied "
+        "| 2 x 3 | open: 2 of 21 cases run; so far "
         "reproduced (a clear gain) |" in claims
     )
     assert (
@@ -326,7 +334,7 @@ def test_one_seed_per_case_gives_no_interval(tmp_path):
     table = results.by_case(results.read_runs(str(tmp_path)))
     text = results.aggregates(table, 100, results.improvements(table, 100))
     assert "| partial | B3C+CODA | 2 x 1 | 0.233 (one seed: no interval) | 0.233 (one seed: no interval) |" in text
-    assert "| partial, X = B3C | 1.000 (one seed: no interval) | 2 x 1 | 2 of 2 (0) |" in text
+    assert has_row(text, "| partial, X = B3C | 1.000 (one seed: no interval) | ", "| 2 x 1 | 2 of 2 (0) |")
 
 
 def test_aggregates_take_the_largest_block_of_cases_by_seeds(study):
@@ -336,7 +344,7 @@ def test_aggregates_take_the_largest_block_of_cases_by_seeds(study):
     text, _, _ = results.report(str(study), reps=100)
     assert "| partial | B3C+CODA | 2 x 3 (of 3 cases run) |" in text  # 2 cases x 3 seeds hold more scores than 3 x 1
     # sw-k0, where CODA loses, left out of the interval, not of the pairs
-    assert "| partial, X = B3C | 1.000 [1.000, 1.000] | 2 x 3 (of 3 cases run) | 6 of 7 (0) |" in text
+    assert has_row(text, "| partial, X = B3C | 1.000 [1.000, 1.000] | ", "| 2 x 3 (of 3 cases run) | 6 of 7 (0) |")
     assert "a rank correlation needs 3 with CVs and gains that are not all equal" in text  # every CV here is 0.3
 
 
@@ -460,9 +468,8 @@ def test_cases_with_one_seed_do_not_take_the_interval_from_cases_with_three(stud
         write_run(study, f"b3c_coda__{task}__{dataset}__0", task, dataset, 0, [100, 200, 400], True)
     table = results.by_case(results.read_runs(str(study)))
     improvement = results.improvements(table, 100)
-    assert "| partial, X = B3C | 1.000 [1.000, 1.000] | 2 x 3 (of 9 cases run) | 13 of 13 (0) |" in results.aggregates(
-        table, 100, improvement
-    )
+    text = results.aggregates(table, 100, improvement)
+    assert has_row(text, "| partial, X = B3C | 1.000 [1.000, 1.000] | ", "| 2 x 3 (of 9 cases run) | 13 of 13 (0) |")
     text, _, _ = results.report(str(study), reps=100)
     assert (
         "same-seed pairs, 0 tied | 2 x 3 (of 9 cases run) | open: 9 of 21 cases run; so far reproduced (a clear gain) |"
