@@ -304,6 +304,9 @@ def main(args: Args):
             name = f"{os.path.splitext(os.path.basename(args.model))[0]}_messages_{messages}.mp4"
             record.write_video(os.path.join(os.path.dirname(os.path.abspath(args.model)), "videos", name), frames, task)
     if args.probe:
+        if episodes < 8:
+            raise SystemExit(f"error: --probe holds out the last quarter of the episodes: give --eval-episodes 8 or "
+                             f"more (32 by default), not {episodes}")
         hidden = unobserved(task)
         if hidden is None:
             print(f"--probe: on {task} every agent observes the whole state: nothing is unobserved to probe for")

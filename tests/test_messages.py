@@ -1,6 +1,6 @@
 """messages.py: the message ablation replaces what the agents hear and nothing else, Eq. 5 written out is the
-communication module, and a saved actor of either script evaluates from the command line to what its run
-evaluated."""
+communication module, a saved actor of either script evaluates from the command line to what its run evaluated,
+and the probe finds what a message carries (and nothing in noise)."""
 
 import json
 import os
@@ -154,7 +154,7 @@ def test_the_probe_knows_what_each_view_leaves_out_and_says_so_where_nothing_is(
     actor = b3c_coda.Actor(6, 17, 1, 16, comm=True)
     model = {"n_agents": 6, "obs_dim": 17, "act_dim": 1, "obs_convention": "raw", "dataset_return_mean": 1.0}
     record.save_model(str(tmp_path / "model.pt"), "b3c_coda.py", actor, b3c_coda.Args(task="hc", hidden=16), model, 1)
-    (code, out, err), = run_warm("messages.py", [[[str(tmp_path / "model.pt"), "--eval-episodes", "2", "--probe",
+    (code, out, err), = run_warm("messages.py", [[[str(tmp_path / "model.pt"), "--eval-episodes", "8", "--probe",
                                                    str(tmp_path / "probe.json"), "--threads", "1"], None]], tmp_path)
     assert code == 0 and "nothing is unobserved" in out, err
     assert json.load(open(tmp_path / "probe.json"))["unobserved"] is None
@@ -166,7 +166,7 @@ def test_a_probe_of_a_partially_observable_actor_runs_from_the_command_line(tmp_
     model = {"n_agents": 6, "obs_dim": 2, "act_dim": 1, "obs_convention": "raw", "dataset_return_mean": 1.0}
     record.save_model(str(tmp_path / "model.pt"), "b3c_coda.py", actor, b3c_coda.Args(task="hc-k0", hidden=16), model,
                       1)
-    (code, out, err), = run_warm("messages.py", [[[str(tmp_path / "model.pt"), "--eval-episodes", "4", "--probe",
+    (code, out, err), = run_warm("messages.py", [[[str(tmp_path / "model.pt"), "--eval-episodes", "8", "--probe",
                                                    str(tmp_path / "probe.json"), "--threads", "1"], None]], tmp_path)
     assert code == 0, err
     agents = json.load(open(tmp_path / "probe.json"))["agents"]
