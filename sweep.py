@@ -544,6 +544,8 @@ class Args:
     """CPUs per run on Slurm"""
     slurm_gpus: int = 0
     """GPUs per run on Slurm"""
+    slurm_mem: int = 0
+    """memory per job in MB (--mem; each training process holds about 600 MB); 0: the partition's default"""
     slurm_parallelism: int = 32
     """most runs of the job array at once"""
 
@@ -601,6 +603,8 @@ def main(args: Args) -> int:
     todo = [spec for spec in specs if states[spec] != "done"]
     print(f"{len(specs) - len(todo)}/{len(specs)} runs done; {len(todo)} to run with {args.launcher}", flush=True)
     start, seconds, failed = time.time(), [], 0
+    if not todo:  # nothing to launch (an empty job array only draws a warning from submitit)
+        return 0
     if args.launcher == "local":
         with ThreadPoolExecutor(args.workers) as pool:
             futures = [
@@ -624,8 +628,9 @@ def main(args: Args) -> int:
                 slurm_partition=args.slurm_partition or None,
                 timeout_min=args.slurm_time,
                 cpus_per_task=args.slurm_cpus,
-                gpus_per_node=args.slurm_gpus,
                 slurm_array_parallelism=args.slurm_parallelism,
+                **({"gpus_per_node": args.slurm_gpus} if args.slurm_gpus else {}),  # no --gpus-per-node=0
+                **({"mem_gb": args.slurm_mem / 1024} if args.slurm_mem else {}),
             )
         else:
             executor.update_parameters(timeout_min=args.slurm_time)
