@@ -166,8 +166,9 @@ class Run:
         from torch.utils.tensorboard import SummaryWriter
 
         self.writer = SummaryWriter(self.dir, purge_step=self.iteration + 1 if self.iteration else None)
-        if not self.iteration:  # the arguments as typed and as in effect, as CleanRL writes them
-            table = "".join(f"|{k}|{v}|\n" for k, v in (asdict(args) | in_effect).items())
+        if not self.iteration:  # the arguments as typed, then what was in effect, as CleanRL writes them
+            rows = [*asdict(args).items(), *((f"in effect: {k}", v) for k, v in in_effect.items())]
+            table = "".join(f"|{k}|{v}|\n" for k, v in rows)
             self.writer.add_text("hyperparameters", f"|param|value|\n|-|-|\n{table}")
         self.start_time, self.start_iteration = time.time() - seconds_before, self.iteration
         self.this_start = time.time()

@@ -136,6 +136,10 @@ def tensorboard_matches_metrics(run_dir):
         assert [s for s, _ in logged] == [s for s, _ in expected], (run_dir, tag)
         assert [v for _, v in logged] == pytest.approx([v for _, v in expected], rel=1e-5, abs=1e-6), (run_dir, tag)
     assert "hyperparameters/text_summary" in events.Tags()["tensors"]
+    summary = events.Tensors("hyperparameters/text_summary")[0].tensor_proto.string_val[0].decode()
+    in_effect = json.load(open(os.path.join(run_dir, "run.json")))["in_effect"]
+    typed = json.load(open(os.path.join(run_dir, "run.json")))["args"]
+    assert f"|alpha|{typed['alpha']}|" in summary and f"|in effect: alpha|{in_effect['alpha']}|" in summary
 
 
 def wandb_records(path):
