@@ -34,6 +34,7 @@ class Run:
     evaluations: list  # (iteration, return mean, return std, normalised score), checked by read_metrics
     messages: dict  # messages.json ({} if absent)
     probe: dict = None  # probe.json (messages.py --probe; None if absent)
+    noise_floor: dict = None  # noise_floor.json: the final actor's own return on evaluation seeds 1-3
 
     @property
     def args(self) -> dict:
@@ -118,7 +119,11 @@ def read_run(folder: str) -> Run:
     if os.path.exists(os.path.join(folder, "probe.json")):
         with open(os.path.join(folder, "probe.json")) as f:
             probe = json.load(f)
-    return Run(os.path.basename(folder), record, evaluations, messages, probe)
+    noise_floor = None
+    if os.path.exists(os.path.join(folder, "noise_floor.json")):
+        with open(os.path.join(folder, "noise_floor.json")) as f:
+            noise_floor = json.load(f)
+    return Run(os.path.basename(folder), record, evaluations, messages, probe, noise_floor)
 
 
 def read_runs(root: str = RESULTS) -> list[Run]:
@@ -471,16 +476,20 @@ def message_table(runs: list[Run], table: dict) -> str:
     if not rows:
         return "No +CODA run has its message evaluation yet.\n"
     lines = [
-        "| run | observability | X, same seed | " + " | ".join(ABLATIONS) + " |",
-        "|---|---|---|" + "---|" * len(ABLATIONS),
+        "| run | observability | X, same seed | own, evaluation seeds 1-3 | " + " | ".join(ABLATIONS) + " |",
+        "|---|---|---|---|" + "---|" * len(ABLATIONS),
     ]
     for r in rows:
         family = r.column.split("_")[0]
         base = [b.score for b in table[r.case].get(family, []) if b.seed == r.seed and same_rollout(b, r)]
         observability = "full" if r.args["task"] in FULLY_OBSERVABLE else "partial"
         cells = [f"{r.messages[m][0]:.1f}" if m in r.messages else "-" for m in ABLATIONS]
+        floor = r.noise_floor["own"] if r.noise_floor else None
+        spread = f"{min(floor):.1f}-{max(floor):.1f}" if floor else "-"
         lines.append(
-            f"| {r.name} | {observability} | {f'{base[0]:.1f}' if base else '-'} | " + " | ".join(cells) + " |"
+            f"| {r.name} | {observability} | {f'{base[0]:.1f}' if base else '-'} | {spread} | "
+            + " | ".join(cells)
+            + " |"
         )
     return "\n".join(lines) + "\n"
 
@@ -1167,7 +1176,9 @@ what the others send, not what that carries: on the controls, the fully observab
 others can tell an agent nothing new, yet an actor may still compute with their messages (the fully observable
 rows below). Only a drop beyond the controls' says that the messages carry what an agent cannot observe.
 `output-shuffled` and `output-mean` replace the communication module's whole output, the agent's own message
-included, so a drop there does not say that the others' messages matter. Runs recorded before the fair
+included, so a drop there does not say that the others' messages matter. The noise floor of `own`: the same
+actor on evaluation seeds 1-3 (32 episodes each, 100 on predator-prey), lowest to highest, where measured (`-`
+elsewhere); a drop within that range is evaluation noise. Runs recorded before the fair
 ablation have only the output ablations (`-`: not measured); the reruns (`__rerun`) measure them on seed 0 of
 those cases.
 

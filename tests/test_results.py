@@ -113,6 +113,8 @@ def study(tmp_path):
             True,
             messages={"own": [3000.0, 5.0], "others-shuffled": [1500.0, 9.0], "others-mean": [2500.0, 7.0]},
         )
+        noise_floor = {"own": [2990.0, 3010.0, 3000.0]}  # the actor's own return on evaluation seeds 1-3
+        (root / f"b3c_coda__hc-k1__e-m2__{seed}" / "noise_floor.json").write_text(json.dumps(noise_floor))
         write_run(root, f"b3c__hc-k1__e__{seed}", "hc-k1", "e", seed, [100, 200, 300], False)
         write_run(root, f"b3c_coda__hc-k1__e__{seed}", "hc-k1", "e", seed, [100, 200, 400], True)
     write_run(root, "b3c__hc-k1__m2__0__alpha8.0", "hc-k1", "m2", 0, [1, 2, 3], False, alpha=8.0)
@@ -136,7 +138,7 @@ def test_report_tables_and_aggregates(study):
     row = next(line for line in text.splitlines() if line.startswith("| hc-k1 e-m2 | 1000.0 / 2000.0 |"))
     assert f"{mean:.1f} +- {std:.1f} (3)" in row and "3320.6 +- 319.2" in row  # ours beside the paper's
     assert has_row(text, "| partial, X = B3C | 1.000 [1.000, 1.000] | ", "| 2 x 3 | 6 of 6 (0) |")  # wins every pair
-    assert "| b3c_coda__hc-k1__e-m2__0 | partial | 1100.0 | 3000.0 | 1500.0 | 2500.0 | - | - | - |" in text
+    assert "| b3c_coda__hc-k1__e-m2__0 | partial | 1100.0 | 2990.0-3010.0 | 3000.0 | 1500.0 | 2500.0 | - | - | - |" in text
     assert "Unfinished: b3c_coda__hc-k1__e-m1__0 (20,000 iterations)" in text
     row = next(line for line in text.splitlines() if line.startswith("| hc-k1 e-m1 |"))  # a cut-off run: not run
     assert row.startswith("| hc-k1 e-m1 | - | not run | 2112.3 +- 72.5 | not run |")
@@ -198,7 +200,7 @@ def test_a_rerun_is_reported_beside_its_run_and_not_pooled(study):
         return t.split("## Table 1: returns")[1].split("## Aggregates")[0]
 
     assert table_1(text) == table_1(before)
-    assert "| b3c_coda__hc-k1__e-m2__0__rerun | partial | 1100.0 | 2900.0 | 2800.0 | 2850.0 | 1000.0 | - | - |" in text
+    assert "| b3c_coda__hc-k1__e-m2__0__rerun | partial | 1100.0 | - | 2900.0 | 2800.0 | 2850.0 | 1000.0 | - | - |" in text
     assert "| b3c_coda__hc-k1__e-m2__0__rerun | 3000.0 | 2900.0 |" in text
     assert "| reruns | 1/10 |" in text
 
@@ -321,8 +323,8 @@ def test_runs_on_different_rollouts_are_not_set_side_by_side_as_a_pair(study):
         messages={"own": [3000.0, 5.0]},
     )
     text, _, _ = results.report(str(study), reps=100)
-    assert "| b3c_coda__hc-k1__e-m2__0__iterations1000000 | partial | - | 2000.0 |" in text
-    assert "| b3c_coda__hc-k1__e-m2__0__iterations1000000__rerun | partial | 1000.0 | 3000.0 |" in text
+    assert "| b3c_coda__hc-k1__e-m2__0__iterations1000000 | partial | - | - | 2000.0 |" in text
+    assert "| b3c_coda__hc-k1__e-m2__0__iterations1000000__rerun | partial | 1000.0 | - | 3000.0 |" in text
     assert "| B3C | hc-k1 e-m2 | iterations1000000 | 1000.0 (1) | 2000.0 (1) | 1010.0 / 1000.0 |" in text
 
 
