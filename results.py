@@ -1178,7 +1178,8 @@ rows below). Only a drop beyond the controls' says that the messages carry what 
 `output-shuffled` and `output-mean` replace the communication module's whole output, the agent's own message
 included, so a drop there does not say that the others' messages matter. The noise floor of `own`: the same
 actor on evaluation seeds 1-3 (32 episodes each, 100 on predator-prey), lowest to highest, where measured (`-`
-elsewhere); a drop within that range is evaluation noise. Runs recorded before the fair
+elsewhere; `python messages.py <actor> --seed <1, 2 or 3>`, which sweep.py runs for every new +CODA run); a drop
+within that range is evaluation noise. Runs recorded before the fair
 ablation have only the output ablations (`-`: not measured); the reruns (`__rerun`) measure them on seed 0 of
 those cases.
 

@@ -342,8 +342,13 @@ def commit_actor(run_dir: str, target: str) -> str:
     return path
 
 
-def message_scores(spec: Spec, actor: str, workdir: str, eval_episodes: int) -> dict:
-    """The committed actor's return under every message ablation (one messages.py run, as JSON)."""
+# the evaluation seeds of an actor's noise floor: its own return on episodes other than its training seed's
+NOISE_FLOOR_SEEDS = (1, 2, 3)
+
+
+def message_scores(spec: Spec, actor: str, workdir: str, eval_episodes: int, ablations=ABLATIONS) -> dict:
+    """The committed actor's return under each message ablation, on the evaluation episodes of spec's seed (one
+    messages.py run, as JSON)."""
     output = os.path.join(workdir, "logs", f"{spec.name}.messages.json")
     result = subprocess.run(
         child(
@@ -352,7 +357,7 @@ def message_scores(spec: Spec, actor: str, workdir: str, eval_episodes: int) -> 
                 os.path.join(ROOT, "messages.py"),
                 actor,
                 "--messages",
-                *ABLATIONS,
+                *ablations,
                 "--seed",
                 str(spec.seed),
                 "--threads",
@@ -369,7 +374,7 @@ def message_scores(spec: Spec, actor: str, workdir: str, eval_episodes: int) -> 
     )
     if result.returncode != 0:
         raise RuntimeError(
-            f"messages.py {actor} --messages {' '.join(ABLATIONS)} failed: {result.stderr.strip()[-500:]}"
+            f"messages.py {actor} --messages {' '.join(ablations)} failed: {result.stderr.strip()[-500:]}"
         )
     with open(output) as f:
         evaluation = json.load(f)
@@ -401,6 +406,13 @@ def collect(spec: Spec, workdir: str, results_dir: str, eval_episodes: int = 0):
         with open(os.path.join(target, f"messages.json.tmp.{os.getpid()}"), "w") as f:
             json.dump(message_scores(spec, actor, workdir, eval_episodes), f, indent=1)
         os.replace(os.path.join(target, f"messages.json.tmp.{os.getpid()}"), os.path.join(target, "messages.json"))
+    if spec.comm and not os.path.exists(os.path.join(target, "noise_floor.json")):
+        floor = [message_scores(replace(spec, seed=seed), os.path.join(target, "actor.pt"), workdir, eval_episodes,
+                                ("own",))["own"][0] for seed in NOISE_FLOOR_SEEDS]
+        with open(os.path.join(target, f"noise_floor.json.tmp.{os.getpid()}"), "w") as f:
+            json.dump({"actor": "actor.pt", "seeds": list(NOISE_FLOOR_SEEDS), "own": floor}, f, indent=1)
+        os.replace(os.path.join(target, f"noise_floor.json.tmp.{os.getpid()}"),
+                   os.path.join(target, "noise_floor.json"))
 
 
 # what park() copies, the checkpoint first: metrics.csv, written before every checkpoint, then holds every row up to

@@ -122,7 +122,7 @@ def test_local_sweep_collects_skips_and_resumes(tiny_pp, tmp_path, capsys):
         folder = tmp_path / "results" / name
         assert sorted(os.listdir(folder)) == sorted(
             ["args.md", "dataset.json", "metrics.csv", "run.json"]
-            + (["actor.pt", "messages.json"] if "coda" in name else [])
+            + (["actor.pt", "messages.json", "noise_floor.json"] if "coda" in name else [])
         )
     coda = tmp_path / "results" / "b3c_coda__pp-0.5__pp-tiny.npz__0"
     messages = json.load(open(coda / "messages.json"))
@@ -132,6 +132,8 @@ def test_local_sweep_collects_skips_and_resumes(tiny_pp, tmp_path, capsys):
     assert all(v.dtype == torch.float32 for v in actor.values() if v.is_floating_point())
     final = json.load(open(coda / "run.json"))["final_evaluation"]["eval_return_mean"]
     assert messages["own"][0] == pytest.approx(final, abs=1e-9)  # the committed actor is the one evaluated
+    floor = json.load(open(coda / "noise_floor.json"))
+    assert floor["seeds"] == [1, 2, 3] and len(floor["own"]) == 3  # its own return on other evaluation episodes
     assert sweep.main(sweep_args(tmp_path, tiny_pp, task="pp-0.5")) == 0  # everything done: nothing runs again
     assert "2/2 runs done; 0 to run" in capsys.readouterr().out
 
