@@ -5,7 +5,8 @@ an evaluation every --eval-every), model.pt (the actor at its latest evaluation)
 resume needs), run.json (every argument, what was in effect, the dataset, and the machine and code of every
 start), args.md, dataset.json, TensorBoard events and, with --track, a W&B run. Each logged row writes, in this
 order, metrics.csv, model.pt (at evaluations) and checkpoint.pt, each atomically: a run killed between two writes
-resumes from the previous checkpoint and writes the same rows again.
+resumes from the previous checkpoint and writes the same rows again. SIGUSR2 (what Slurm sends ahead of a time
+limit or a preemption, with sbatch --signal) ends the run right after its next checkpoint, exit status STOPPED.
 
 Also here: the argument checks both scripts share, the device choice, the dataset as a script trains on it,
 videos, the divergence check and the benchmark timer. This module imports neither algorithm file.
@@ -17,6 +18,7 @@ import json
 import math
 import os
 import platform
+import signal
 import subprocess
 import time
 import uuid
@@ -39,6 +41,7 @@ SCRIPTS = ("b3c_coda.py", "omiga_coda.py")
 CHANGEABLE_ON_RESUME = ("iterations", "threads", "device", "resume", "run_name", "log_every", "save_model",
                         "capture_video", "benchmark", "track", "wandb_project_name", "wandb_entity",
                         "eval_only", "messages", "eval_output", "attention_map")
+STOPPED = 75  # the exit status of a run that SIGUSR2 stopped at a checkpoint: --resume continues it
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -116,6 +119,9 @@ class Run:
         self.checkpoint = open_checkpoint(self.checkpoint_path, script, args)
         self.iteration = self.checkpoint["iteration"] if self.checkpoint else 0
         self.finished = self.iteration >= args.iterations
+        self.stop_requested = False
+        if hasattr(signal, "SIGUSR2"):  # not on Windows
+            signal.signal(signal.SIGUSR2, self.request_stop)
         if self.finished:
             finish_run_record(self.dir, self.checkpoint["seconds"])  # in case the run was stopped just before it did
             print(f"{self.dir} is finished: its checkpoint is at iteration {self.iteration:,}")
@@ -229,6 +235,14 @@ class Run:
                      "seconds": time.time() - self.start_time}, self.checkpoint_path)  # a stop loses < --log-every
         self.saved_iteration = iteration
         self.totals, self.window, self.window_start = {}, 0, time.time()
+        if self.stop_requested and iteration < self.args.iterations:  # at the last one, finish() follows
+            print(f"stopped by SIGUSR2 at iteration {iteration:,}, after its checkpoint; --resume continues",
+                  flush=True)
+            raise SystemExit(STOPPED)
+
+    def request_stop(self, signum, frame):
+        """SIGUSR2: stop at the next checkpoint (a stop there loses nothing and keeps every row as it would be)."""
+        self.stop_requested = True
 
     def finish(self):
         self.writer.close()

@@ -20,6 +20,7 @@ import json
 import math
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -29,6 +30,7 @@ from itertools import product
 from typing import Literal
 
 ROOT = os.path.dirname(os.path.abspath(__file__))
+STOPPED = 75  # record.STOPPED: the exit status of a run that SIGUSR2 stopped at a checkpoint
 SCRIPTS = {"b3c": "b3c_coda.py", "omiga": "omiga_coda.py"}
 PROTOCOL = {"iterations": 100_000, "eval_every": 10_000}  # RESULTS.md's protocol
 
@@ -47,6 +49,7 @@ class Spec:
     iterations: int | None = None  # None: the sweep's --iterations and --eval-every
     eval_every: int | None = None
     rerun: bool = False  # the same setting and seed as a committed run, recorded apart (results/reruns/)
+    dataset_episodes: int | None = None  # None: the scripts' 1000 episodes per rolled-out dataset
 
     @property
     def name(self) -> str:
@@ -58,6 +61,8 @@ class Spec:
             name += f"__obs_{self.obs_convention}"
         if self.iterations is not None:
             name += f"__iterations{self.iterations}"
+        if self.dataset_episodes is not None:  # a smaller dataset never passes for the full one
+            name += f"__episodes{self.dataset_episodes}"
         return name + ("__rerun" if self.rerun else "")
 
     def record(self, results_dir: str) -> str:
@@ -93,6 +98,8 @@ class Spec:
             args += ["--alpha", str(self.alpha)]
         if self.obs_convention != "raw":
             args += ["--obs-convention", self.obs_convention]
+        if self.dataset_episodes is not None:
+            args += ["--dataset-episodes", str(self.dataset_episodes)]
         if self.task.startswith("pp-"):  # the paper's convention on predator-prey (RESULTS.md, Protocol)
             args += ["--time-limits-terminal"]
         return args + (["--eval-episodes", str(eval_episodes)] if eval_episodes else [])
@@ -346,11 +353,11 @@ def commit_actor(run_dir: str, target: str) -> str:
 NOISE_FLOOR_SEEDS = (1, 2, 3)
 
 
-def message_scores(spec: Spec, actor: str, workdir: str, eval_episodes: int, ablations=ABLATIONS) -> dict:
+def message_scores(spec: Spec, actor: str, workdir: str, eval_episodes: int, ablations=ABLATIONS, job=None) -> dict:
     """The committed actor's return under each message ablation, on the evaluation episodes of spec's seed (one
-    messages.py run, as JSON)."""
+    messages.py run, as JSON; `job` as for run_one)."""
     output = os.path.join(workdir, "logs", f"{spec.name}.messages.json")
-    result = subprocess.run(
+    process = subprocess.Popen(
         child(
             [
                 sys.executable,
@@ -369,13 +376,16 @@ def message_scores(spec: Spec, actor: str, workdir: str, eval_episodes: int, abl
             ]
         ),
         cwd=workdir,
-        capture_output=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
         text=True,
     )
-    if result.returncode != 0:
-        raise RuntimeError(
-            f"messages.py {actor} --messages {' '.join(ablations)} failed: {result.stderr.strip()[-500:]}"
-        )
+    if job is not None:
+        job.process = process
+    _, stderr = process.communicate()
+    if process.returncode != 0:
+        raise RuntimeError(f"messages.py {actor} --messages {' '.join(ablations)} failed "
+                           f"({ended(process.returncode)}): {stderr.strip()[-500:]}")
     with open(output) as f:
         evaluation = json.load(f)
     return {
@@ -394,9 +404,9 @@ def copy_atomic(source: str, target: str):
     os.replace(tmp, target)
 
 
-def collect(spec: Spec, workdir: str, results_dir: str, eval_episodes: int = 0):
+def collect(spec: Spec, workdir: str, results_dir: str, eval_episodes: int = 0, job=None):
     """Copy a finished run's record to results/<run>/: run.json, args.md, dataset.json and metrics.csv, and for
-    a +CODA run its final actor (actor.pt) and message ablations (messages.json)."""
+    a +CODA run its final actor (actor.pt), message ablations (messages.json) and noise floor."""
     run_dir, target = os.path.join(workdir, "runs", spec.name), spec.record(results_dir)
     os.makedirs(target, exist_ok=True)
     for name in ("run.json", "args.md", "dataset.json", "metrics.csv"):  # metrics.csv last: it marks the record
@@ -404,11 +414,11 @@ def collect(spec: Spec, workdir: str, results_dir: str, eval_episodes: int = 0):
     if spec.comm and not os.path.exists(os.path.join(target, "messages.json")):
         actor = commit_actor(run_dir, target)
         with open(os.path.join(target, f"messages.json.tmp.{os.getpid()}"), "w") as f:
-            json.dump(message_scores(spec, actor, workdir, eval_episodes), f, indent=1)
+            json.dump(message_scores(spec, actor, workdir, eval_episodes, job=job), f, indent=1)
         os.replace(os.path.join(target, f"messages.json.tmp.{os.getpid()}"), os.path.join(target, "messages.json"))
     if spec.comm and not os.path.exists(os.path.join(target, "noise_floor.json")):
         floor = [message_scores(replace(spec, seed=seed), os.path.join(target, "actor.pt"), workdir, eval_episodes,
-                                ("own",))["own"][0] for seed in NOISE_FLOOR_SEEDS]
+                                ("own",), job)["own"][0] for seed in NOISE_FLOOR_SEEDS]
         with open(os.path.join(target, f"noise_floor.json.tmp.{os.getpid()}"), "w") as f:
             json.dump({"actor": "actor.pt", "seeds": list(NOISE_FLOOR_SEEDS), "own": floor}, f, indent=1)
         os.replace(os.path.join(target, f"noise_floor.json.tmp.{os.getpid()}"),
@@ -466,9 +476,22 @@ def status(spec: Spec, workdir: str, results_dir: str, iterations: int) -> str:
     return f"parked ({parked[-1][0]:,} on {cpu})"
 
 
-def run_one(spec: Spec, workdir: str, results_dir: str, iterations: int, eval_every: int, eval_episodes: int) -> dict:
+def ended(returncode: int) -> str:
+    """How a process ended, in words: its exit status, or the signal that killed it."""
+    if returncode == -signal.SIGTERM:
+        return "killed by SIGTERM (what scancel, a preemption or a node's shutdown sends)"
+    if returncode < 0:
+        return f"killed by {signal.Signals(-returncode).name}"
+    if returncode == STOPPED:
+        return f"stopped at a checkpoint by SIGUSR2 (exit status {STOPPED})"
+    return f"exit status {returncode}"
+
+
+def run_one(spec: Spec, workdir: str, results_dir: str, iterations: int, eval_every: int, eval_episodes: int,
+            job=None) -> dict:
     """Train (or resume) one run under workdir/runs/, then collect it. Never raises: a failure comes back with
-    its log's tail. The training script decides whether the run is finished (its final checkpoint is written)."""
+    how its process ended and its log's tail. The training script decides whether the run is finished (its final
+    checkpoint is written). `job`: the SlurmJob running this, told each process it starts."""
     sys.path.insert(0, ROOT)  # a Slurm job starts in the submission folder: the project's modules from its root
     run_dir = os.path.join(workdir, "runs", spec.name)
     log_path = os.path.join(workdir, "logs", f"{spec.name}.log")
@@ -480,16 +503,22 @@ def run_one(spec: Spec, workdir: str, results_dir: str, iterations: int, eval_ev
         if os.path.exists(os.path.join(run_dir, "checkpoint.pt")):
             command.append("--resume")
         with open(log_path, "a") as log:
-            result = subprocess.run(child(command), cwd=workdir, stdout=log, stderr=subprocess.STDOUT)
-        if result.returncode != 0:
+            process = subprocess.Popen(child(command), cwd=workdir, stdout=log, stderr=subprocess.STDOUT)
+            if job is not None:
+                job.process = process
+            returncode = process.wait()
+        if returncode != 0:
             with open(log_path) as log:
                 tail = "".join(log.readlines()[-15:])
-            return {"name": spec.name, "ok": False, "seconds": time.time() - start, "tail": tail}
+            return {"name": spec.name, "ok": False, "seconds": time.time() - start,
+                    "tail": f"training process {ended(returncode)}\n{tail}"}
         if not finished(run_dir, iterations):
             raise ValueError(f"{run_dir}/metrics.csv does not reach iteration {iterations:,}")
-        collect(spec, workdir, results_dir, eval_episodes)
+        collect(spec, workdir, results_dir, eval_episodes, job)
         shutil.rmtree(os.path.join(spec.record(results_dir), "in_progress"), ignore_errors=True)
         done = evaluations(spec.record(results_dir))
+        with open(os.path.join(spec.record(results_dir), "run.json")) as f:
+            trained = json.load(f)["seconds"]  # over all its starts: a resumed or requeued run counts them all
     except Exception as error:  # a failed collection or a refused record is reported like a failed run
         return {
             "name": spec.name,
@@ -500,9 +529,45 @@ def run_one(spec: Spec, workdir: str, results_dir: str, iterations: int, eval_ev
     return {
         "name": spec.name,
         "ok": True,
-        "seconds": time.time() - start,
+        "seconds": trained,
         "score": sum(e[1] for e in done[-3:]) / len(done[-3:]),
     }
+
+
+def exited(pid: int, seconds: float) -> bool:
+    """Whether process pid (a child) ends within seconds. It is left unreaped (WNOWAIT), for the Popen.wait that
+    a signal handler interrupted."""
+    deadline = time.time() + seconds
+    while time.time() < deadline:
+        try:
+            if os.waitid(os.P_PID, pid, os.WEXITED | os.WNOHANG | os.WNOWAIT) is not None:
+                return True
+        except ChildProcessError:  # reaped already
+            return True
+        time.sleep(0.2)
+    return False
+
+
+class SlurmJob:
+    """run_one as a submitit job that survives time limits and preemption. Slurm sends SIGUSR2
+    --slurm-signal-delay seconds ahead of the time limit (or at a preemption); submitit then calls checkpoint(),
+    which lets the training process write its next checkpoint and end (record.STOPPED), and requeues the job,
+    which resumes the run from that checkpoint (at most --slurm-requeues time-outs; preemptions do not count)."""
+
+    def __init__(self, signal_delay: int):
+        self.signal_delay, self.process = signal_delay, None
+
+    def __call__(self, *args):
+        return run_one(*args, job=self)
+
+    def checkpoint(self, *args):
+        import submitit
+
+        if self.process is not None and self.process.poll() is None:
+            self.process.send_signal(signal.SIGUSR2)  # Slurm may have sent it too: the run stops once either way
+            if not exited(self.process.pid, self.signal_delay - 10):
+                self.process.kill()  # its previous checkpoint stands
+        return submitit.helpers.DelayedSubmission(SlurmJob(self.signal_delay), *args)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -551,7 +616,7 @@ class Args:
     slurm_partition: str = ""
     """Slurm partition"""
     slurm_time: int = 240
-    """Slurm time limit per run, minutes"""
+    """Slurm time limit of a job, minutes (a run that needs longer is requeued, and resumes)"""
     slurm_cpus: int = 1
     """CPUs per run on Slurm"""
     slurm_gpus: int = 0
@@ -560,6 +625,13 @@ class Args:
     """memory per job in MB (--mem; each training process holds about 600 MB); 0: the partition's default"""
     slurm_parallelism: int = 32
     """most runs of the job array at once"""
+    slurm_signal_delay: int = 120
+    """seconds before the time limit that Slurm warns a job (SIGUSR2): its run stops at its next checkpoint, and
+    the job is requeued to resume from there"""
+    slurm_requeues: int = 10
+    """time limits a run may reach and be requeued before it is reported failed (preemptions do not count)"""
+    dataset_episodes: int = 0
+    """episodes of every rolled-out dataset (0: the scripts' 1000); the run names then end in __episodes<n>"""
 
 
 def specs_of(args: Args) -> list[Spec]:
@@ -579,6 +651,8 @@ def specs_of(args: Args) -> list[Spec]:
                 [v == "comm" for v in args.variants],
                 args.obs_convention,
             )
+    if args.dataset_episodes:
+        specs = [replace(spec, dataset_episodes=args.dataset_episodes) for spec in specs]
     if not args.only:
         return specs
     by_name = {spec.name: spec for spec in specs}
@@ -598,6 +672,14 @@ def report(result: dict, done: int, total: int, seconds: list[float], workers: i
 
 
 def main(args: Args) -> int:
+    if args.launcher == "slurm" and args.slurm_signal_delay < 30:
+        raise SystemExit(f"--slurm-signal-delay {args.slurm_signal_delay}: a run needs at least 30 s to reach its "
+                         f"next checkpoint and end; give 30 or more (default 120)")
+    if args.launcher == "slurm" and args.slurm_time * 60 - args.slurm_signal_delay < MIN_SLURM_WORK_SECONDS:
+        raise SystemExit(f"--slurm-time {args.slurm_time}: the time-out signal would come "
+                         f"{args.slurm_time * 60 - args.slurm_signal_delay} s after a job starts, too soon for its run "
+                         f"to load its dataset and reach a first checkpoint; give at least "
+                         f"{math.ceil((MIN_SLURM_WORK_SECONDS + args.slurm_signal_delay) / 60)} minutes")
     specs = specs_of(args)
     try:
         states = {spec: status(spec, args.workdir, args.results_dir, args.iterations) for spec in specs}
@@ -614,66 +696,182 @@ def main(args: Args) -> int:
         return 0
     todo = [spec for spec in specs if states[spec] != "done"]
     print(f"{len(specs) - len(todo)}/{len(specs)} runs done; {len(todo)} to run with {args.launcher}", flush=True)
-    start, seconds, failed = time.time(), [], 0
     if not todo:  # nothing to launch (an empty job array only draws a warning from submitit)
         return 0
+    queued = {}  # Slurm: job id -> run name of every job still queued or running
     if args.launcher == "local":
-        with ThreadPoolExecutor(args.workers) as pool:
-            futures = [
-                pool.submit(
-                    run_one, s, args.workdir, args.results_dir, args.iterations, args.eval_every, args.eval_episodes
-                )
-                for s in todo
-            ]
-            for done, future in enumerate(as_completed(futures), 1):
-                result = future.result()
-                seconds.append(result["seconds"])
-                failed += not result["ok"]
-                report(result, done, len(todo), seconds, args.workers, start)
+        results, at_once = local_results(todo, args), args.workers
+    elif args.launcher == "slurm":
+        results, at_once = slurm_results(todo, args, queued), min(args.slurm_parallelism, len(todo))
+        signal.signal(signal.SIGTERM, interrupt)  # the jobs go on: say which, as on Ctrl-C
     else:
-        import submitit
-
-        cluster = {"slurm": "slurm", "submitit-local": "local", "submitit-debug": "debug"}[args.launcher]
-        executor = submitit.AutoExecutor(folder=os.path.join(args.workdir, "logs", "submitit"), cluster=cluster)
-        if cluster == "slurm":
-            executor.update_parameters(
-                slurm_partition=args.slurm_partition or None,
-                timeout_min=args.slurm_time,
-                cpus_per_task=args.slurm_cpus,
-                slurm_array_parallelism=args.slurm_parallelism,
-                **({"gpus_per_node": args.slurm_gpus} if args.slurm_gpus else {}),  # no --gpus-per-node=0
-                **({"mem_gb": args.slurm_mem / 1024} if args.slurm_mem else {}),
-            )
-        else:
-            executor.update_parameters(timeout_min=args.slurm_time)
-        n = len(todo)
-        jobs = executor.map_array(
-            run_one,
-            todo,
-            [args.workdir] * n,
-            [args.results_dir] * n,
-            [args.iterations] * n,
-            [args.eval_every] * n,
-            [args.eval_episodes] * n,
-        )
-        print(f"submitted {n} jobs, ids {', '.join(job.job_id for job in jobs)}; their logs: "
-              f"{executor.folder}", flush=True)
-        names = {job.job_id: spec.name for job, spec in zip(jobs, todo)}
-        from submitit.helpers import as_completed as jobs_as_completed
-
-        for done, job in enumerate(jobs_as_completed(jobs), 1):  # as each job ends, whatever its end
-            try:
-                result = job.result()
-            except Exception as error:  # a job that ended without a result: killed, out of memory, a lost node
-                tail = "".join((job.stderr() or "").splitlines(keepends=True)[-15:])
-                result = {"name": names[job.job_id], "ok": False, "seconds": 0.0,
-                          "tail": f"job {job.job_id} ended in state {job.state} without a result "
-                                  f"({type(error).__name__})\n{tail}"}
+        results, at_once = submitit_results(todo, args), len(todo)
+    start, seconds, failed = time.time(), [], 0
+    try:
+        for done, result in enumerate(results, 1):
             seconds.append(result["seconds"])
             failed += not result["ok"]
-            report(result, done, n, seconds, min(args.slurm_parallelism, n), start)
+            report(result, done, len(todo), seconds, at_once, start)
+    except KeyboardInterrupt:
+        if not queued:
+            raise SystemExit("sweep stopped; the runs it started ended with it, and the same command resumes them "
+                             "from their checkpoints") from None
+        arrays = " ".join(sorted({job_id.split("_")[0] for job_id in queued}))
+        raise SystemExit(f"sweep stopped; {len(queued)} jobs still queued or running go on: {' '.join(queued)}. "
+                         f"`scancel {arrays}` cancels them; the same command again waits for them and collects them, "
+                         f"submitting none of them twice") from None
     print(f"{len(todo) - failed} finished, {failed} failed; `python results.py` writes RESULTS.md", flush=True)
     return 1 if failed else 0
+
+
+def interrupt(signum, frame):
+    raise KeyboardInterrupt  # SIGTERM: as Ctrl-C
+
+
+def run_arguments(args: Args) -> tuple:
+    """run_one's arguments after the spec."""
+    return args.workdir, args.results_dir, args.iterations, args.eval_every, args.eval_episodes
+
+
+def job_arguments(todo: list[Spec], args: Args) -> list[list]:
+    """run_one's arguments after the spec, one list per argument, as submitit's map_array takes them."""
+    return [[value] * len(todo) for value in run_arguments(args)]
+
+
+def local_results(todo: list[Spec], args: Args):
+    """Each run's result as it ends, args.workers runs at once on this machine."""
+    with ThreadPoolExecutor(args.workers) as pool:
+        for future in as_completed([pool.submit(run_one, spec, *run_arguments(args)) for spec in todo]):
+            yield future.result()
+
+
+def submitit_results(todo: list[Spec], args: Args):
+    """submitit's local or debug executor: the path of a Slurm launch, on this machine."""
+    import submitit
+
+    cluster = {"submitit-local": "local", "submitit-debug": "debug"}[args.launcher]
+    executor = submitit.AutoExecutor(folder=os.path.join(args.workdir, "logs", "submitit"), cluster=cluster)
+    executor.update_parameters(timeout_min=args.slurm_time)
+    jobs = executor.map_array(run_one, todo, *job_arguments(todo, args))
+    print(f"submitted {len(jobs)} jobs, ids {', '.join(job.job_id for job in jobs)}; their logs: {executor.folder}",
+          flush=True)
+    names = {job.job_id: spec.name for job, spec in zip(jobs, todo)}
+    for job in submitit.helpers.as_completed(jobs):
+        try:
+            yield job.result()
+        except Exception as error:  # a job that ended without a result
+            yield lost(names[job.job_id], job, f"{type(error).__name__}: {error}")
+
+
+def lost(name: str, job, how: str) -> dict:
+    """The result of a job that ended without one (killed, out of memory, cancelled, a lost node)."""
+    tail = "".join((job.stderr() or "").splitlines(keepends=True)[-15:])
+    return {"name": name, "ok": False, "seconds": 0.0, "tail": f"job {job.job_id} {how}\n{tail}"}
+
+
+# ---------------------------------------------------------------------------------------------------
+# Slurm: a job array of SlurmJob(run_one), watched with squeue (sacct, when the cluster has accounting, only adds
+# the state of a job that squeue has forgotten), so that a sweep learns every job's end on any cluster
+
+SLURM_ACTIVE = ("PENDING", "CONFIGURING", "RUNNING", "COMPLETING", "REQUEUED", "REQUEUE_FED", "REQUEUE_HOLD",
+                "RESIZING", "SUSPENDED", "SIGNALING", "STAGE_OUT", "STOPPED", "SPECIAL_EXIT")
+SLURM_GRACE_SECONDS = 30  # an ended job's result file may take this long to appear on a shared file system
+SLURM_POLL_SECONDS = 10
+MIN_SLURM_WORK_SECONDS = 300  # from a job's start to its first checkpoint: loading the dataset, 1000 iterations
+
+
+def slurm_states(job_ids: list[str]) -> dict[str, str] | None:
+    """squeue's state of each array task of these jobs ("31_2": "RUNNING"), the ended ones it still remembers
+    (MinJobAge) included; None if squeue could not answer."""
+    arrays = sorted({job_id.split("_")[0] for job_id in job_ids})
+    if not arrays:
+        return {}
+    result = subprocess.run(["squeue", "-h", "-r", "-t", "all", "-j", ",".join(arrays), "-o", "%i %T"],
+                            capture_output=True, text=True)
+    if result.returncode != 0:
+        return {} if "Invalid job id" in result.stderr else None  # every one of them forgotten already
+    return dict(line.split() for line in result.stdout.splitlines() if line.strip())
+
+
+def accounting_state(job_id: str) -> str:
+    """How sacct says a job ended, or "" where the cluster has no accounting."""
+    result = subprocess.run(["sacct", "-n", "-X", "-P", "-j", job_id, "-o", "State,ExitCode"], capture_output=True,
+                            text=True)
+    lines = result.stdout.split()
+    if result.returncode != 0 or not lines:
+        return ""
+    state, exit_code = lines[-1].split("|")
+    return f"{state}, exit code {exit_code}"
+
+
+def slurm_results(todo: list[Spec], args: Args, queued: dict):
+    """Submit the runs that no queued or running job of an earlier sweep holds, then each run's result as its job
+    ends, whatever the end. `queued` (job id -> run name) holds the jobs not ended yet."""
+    import submitit
+
+    folder = os.path.join(args.workdir, "logs", "submitit")
+    registry_path = os.path.join(folder, "jobs.json")  # run name -> job id of every job a sweep here submitted
+    registry = json.load(open(registry_path)) if os.path.exists(registry_path) else {}
+    known = [registry[spec.name] for spec in todo if spec.name in registry]
+    states = slurm_states(known) or {}
+    jobs = {registry[s.name]: (s.name, submitit.SlurmJob(folder, registry[s.name])) for s in todo
+            if states.get(registry.get(s.name)) in SLURM_ACTIVE}
+    if jobs:
+        print(f"{len(jobs)} runs are already queued or running, as jobs {', '.join(jobs)}: waiting for them "
+              f"instead of submitting them again", flush=True)
+    to_submit = [spec for spec in todo if spec.name not in {name for name, _ in jobs.values()}]
+    if to_submit:
+        executor = submitit.AutoExecutor(folder=folder, cluster="slurm", slurm_max_num_timeout=args.slurm_requeues)
+        executor.update_parameters(
+            slurm_partition=args.slurm_partition or None,
+            timeout_min=args.slurm_time,
+            cpus_per_task=args.slurm_cpus,
+            slurm_array_parallelism=args.slurm_parallelism,
+            slurm_signal_delay_s=args.slurm_signal_delay,
+            **({"gpus_per_node": args.slurm_gpus} if args.slurm_gpus else {}),  # no --gpus-per-node=0
+            **({"mem_gb": args.slurm_mem / 1024} if args.slurm_mem else {}),
+        )
+        submitted = executor.map_array(SlurmJob(args.slurm_signal_delay), to_submit, *job_arguments(to_submit, args))
+        registry |= {spec.name: job.job_id for spec, job in zip(to_submit, submitted)}
+        os.makedirs(folder, exist_ok=True)
+        write_json_atomic(registry_path, registry)
+        jobs |= {job.job_id: (spec.name, job) for spec, job in zip(to_submit, submitted)}
+        array = submitted[0].job_id.split("_")[0]
+        print(f"submitted {len(submitted)} jobs as array {array} ({', '.join(j.job_id for j in submitted)}); "
+              f"their logs: {folder}; `squeue -j {array}` lists them, `scancel {array}` cancels them", flush=True)
+    yield from watch(jobs, queued)
+
+
+def watch(jobs: dict, queued: dict):
+    """Each job's result as it ends (jobs: job id -> (run name, submitit job)). A job that squeue no longer lists
+    as queued or running, and that left no result, is lost."""
+    ended_since = {}
+    queued |= {job_id: name for job_id, (name, _) in jobs.items()}
+    while jobs:
+        states = slurm_states(list(jobs))
+        for job_id, (name, job) in list(jobs.items()):
+            if job.paths.result_pickle.exists():
+                del jobs[job_id], queued[job_id]
+                try:
+                    yield job.result()
+                except Exception as error:  # run_one never raises: submitit itself gave up (requeued too often)
+                    yield lost(name, job, f"ended with an error: {type(error).__name__}: {error}")
+            elif states is not None and states.get(job_id) not in SLURM_ACTIVE:
+                ended_since.setdefault(job_id, time.time())
+                if time.time() - ended_since[job_id] > SLURM_GRACE_SECONDS:
+                    del jobs[job_id], queued[job_id]
+                    state = states.get(job_id) or accounting_state(job_id) or "no longer known to squeue"
+                    yield lost(name, job, f"ended without a result ({state}); its log's tail:")
+            else:
+                ended_since.pop(job_id, None)
+        if jobs:
+            time.sleep(SLURM_POLL_SECONDS)
+
+
+def write_json_atomic(path: str, value):
+    with open(f"{path}.tmp.{os.getpid()}", "w") as f:
+        json.dump(value, f, indent=1)
+    os.replace(f"{path}.tmp.{os.getpid()}", path)
 
 
 if __name__ == "__main__":

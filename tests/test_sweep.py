@@ -248,3 +248,26 @@ def test_a_parked_run_resumes_on_a_fresh_workdir(tiny_pp, tmp_path, capsys):
         return [row.split(",")[:1] + row.split(",")[2:-1] for row in path.read_text().splitlines()]
 
     assert strip(results_dir / spec.name / "metrics.csv") == strip(straight / "runs" / spec.name / "metrics.csv")
+
+
+def test_a_smaller_dataset_is_named_apart_and_reaches_the_training_command():
+    spec, = sweep.specs_of(sweep.Args(tasks=("hc-k1",), datasets=("e",), variants=("comm",), seeds=(0,),
+                                      dataset_episodes=20))
+    assert spec.name == "b3c_coda__hc-k1__e__0__episodes20"  # never taken for a run on the 1000-episode dataset
+    command = spec.command(100, 50)
+    assert command[command.index("--dataset-episodes") + 1] == "20"
+
+
+def test_a_slurm_time_limit_too_short_for_a_checkpoint_is_refused():
+    with pytest.raises(SystemExit, match="--slurm-time 5: the time-out signal would come 180 s after a job starts"):
+        sweep.main(sweep.Args(tasks=("hc-k1",), datasets=("e",), launcher="slurm", slurm_time=5))
+    with pytest.raises(SystemExit, match="--slurm-signal-delay 10: a run needs at least 30 s"):
+        sweep.main(sweep.Args(tasks=("hc-k1",), datasets=("e",), launcher="slurm", slurm_signal_delay=10))
+
+
+def test_the_stop_exit_code_is_the_one_the_training_scripts_use():
+    """A run stopped by SIGUSR2 after its checkpoint exits with record.STOPPED, which the Slurm job reads as
+    "requeue me", not as a failure."""
+    import record
+
+    assert sweep.STOPPED == record.STOPPED
