@@ -13,7 +13,7 @@ improvement. The same results/ give the same bytes.
 import json
 import logging
 import os
-from collections import defaultdict
+from collections import Counter, defaultdict
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -466,6 +466,51 @@ def same_rollout(a: Run, b: Run) -> bool:
     return round(a.dataset["return_mean"], 1) == round(b.dataset["return_mean"], 1)
 
 
+def noise_band(r: Run) -> list[float] | None:
+    """The actor's own returns that differ only by evaluation noise: on its training seed's episodes, on
+    evaluation seeds 1-3 and, for a float16 copy, the run's final float32 evaluation of the same episodes."""
+    if not r.noise_floor:
+        return None
+    band = [r.messages["own"][0], *r.noise_floor["own"]]
+    if r.messages.get("actor_dtype") == "float16":
+        band.append(r.evaluations[-1][1])
+    return band
+
+
+def relative_drop(r: Run) -> float:
+    """How much the actor loses when what the others send is shuffled across environments, as a fraction of own."""
+    return (r.messages["own"][0] - r.messages["others-shuffled"][0]) / abs(r.messages["own"][0])
+
+
+def reliance(r: Run, runs: list[Run]) -> str:
+    """Whether the actor relies on the others' messages: a drop from own to others-shuffled beyond its noise band
+    (the spread of its own returns) and beyond the largest of its matched controls' (fully observable actors of
+    the same algorithm and training length, whom the others can tell nothing new)."""
+    band = noise_band(r)
+    if "others-shuffled" not in r.messages or band is None:
+        return "-"
+    change = f"{-100 * relative_drop(r):+.0f} %"
+    if r.args["task"] in FULLY_OBSERVABLE:
+        return f"control: {change}"
+    if r.messages["own"][0] - r.messages["others-shuffled"][0] <= max(band) - min(band):
+        return f"no: {change}, within its noise"
+    controls = [
+        c
+        for c in runs
+        if c.args["task"] in FULLY_OBSERVABLE
+        and c.column == r.column
+        and c.args["iterations"] == r.args["iterations"]
+        and "others-shuffled" in c.messages
+        and noise_band(c) is not None
+    ]
+    if not controls:
+        return f"not known: {change}, beyond its noise; no matched control yet"
+    largest = max(max(relative_drop(c), 0.0) for c in controls)
+    if relative_drop(r) <= largest:
+        return f"no: {change}, not beyond the controls' largest drop ({100 * largest:.0f} %)"
+    return f"yes: {change}, beyond its noise and the controls' largest drop ({100 * largest:.0f} %)"
+
+
 def message_table(runs: list[Run], table: dict) -> str:
     """Every +CODA run's final actor under the message ablations, beside the same case's run without
     communication (same seed, trained on the same rollout of the dataset)."""
@@ -476,8 +521,9 @@ def message_table(runs: list[Run], table: dict) -> str:
     if not rows:
         return "No +CODA run has its message evaluation yet.\n"
     lines = [
-        "| run | observability | X, same seed | own, evaluation seeds 1-3 | " + " | ".join(ABLATIONS) + " |",
-        "|---|---|---|---|" + "---|" * len(ABLATIONS),
+        "| run | observability | X, same seed | own, evaluation seeds 1-3 | " + " | ".join(ABLATIONS)
+        + " | relies on the others' messages |",
+        "|---|---|---|---|" + "---|" * len(ABLATIONS) + "---|",
     ]
     for r in rows:
         family = r.column.split("_")[0]
@@ -489,8 +535,49 @@ def message_table(runs: list[Run], table: dict) -> str:
         lines.append(
             f"| {r.name} | {observability} | {f'{base[0]:.1f}' if base else '-'} | {spread} | "
             + " | ".join(cells)
-            + " |"
+            + f" | {reliance(r, rows)} |"
         )
+    verdicts = [reliance(r, rows) for r in rows if r.args["task"] not in FULLY_OBSERVABLE]
+    controls = {c.column: [] for c in rows}
+    for c in rows:
+        if reliance(c, rows).startswith("control"):
+            controls[c.column].append(f"{c.args['iterations']:.0e}".replace("e+0", "e"))
+    any_control = [c for c in rows if reliance(c, rows).startswith("control")]
+    widest = max(any_control, key=relative_drop, default=None)
+    beyond_any = [
+        r.name
+        for r in rows
+        if reliance(r, rows).startswith("yes")
+        and relative_drop(r) > max(relative_drop(c) for c in any_control if c.args["iterations"] == r.args["iterations"])
+    ]
+    halves = [abs(r.messages["own"][0] - r.evaluations[-1][1]) for r in rows if r.messages.get("actor_dtype") == "float16"]
+    lines += [
+        "",
+        f"Of the {len(verdicts) - verdicts.count('-')} partially observable actors with the fair ablation and a noise "
+        f"floor, {sum(v.startswith('yes') for v in verdicts)} rely on the others' messages beyond their noise and "
+        f"their matched controls, {sum(v.startswith('no:') for v in verdicts)} do not, and "
+        f"{sum(v.startswith('not known') for v in verdicts)} have no matched control yet. The matched controls: "
+        + "; ".join(
+            f"{LABELS[column]}: {len(lengths)} fully observable actor(s)"
+            + (f" ({', '.join(f'{n} at {length} iterations' for length, n in Counter(lengths).items())})" if lengths else "")
+            for column, lengths in controls.items()
+        )
+        + (
+            f". A \"yes\" holds against these controls only; against the largest drop of any fully observable "
+            f"control of either algorithm ({100 * relative_drop(widest):.0f} %, "
+            f"{widest.name}), {len(beyond_any)} of them rely on the others' messages"
+            + (f" ({', '.join(beyond_any)})" if beyond_any else "")
+            if widest is not None
+            else ""
+        )
+        + (
+            f". A float16 copy's own return differs from its run's final float32 evaluation of the same episodes by "
+            f"up to {max(halves):.1f} (median {np.median(halves):.1f}, over {len(halves)} float16 actors); that "
+            f"difference is part of such an actor's noise band."
+            if halves
+            else "."
+        ),
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -1181,7 +1268,11 @@ actor on evaluation seeds 1-3 (32 episodes each, 100 on predator-prey), lowest t
 elsewhere; `python messages.py <actor> --seed <1, 2 or 3>`, which sweep.py runs for every new +CODA run); a drop
 within that range is evaluation noise. Runs recorded before the fair
 ablation have only the output ablations (`-`: not measured); the reruns (`__rerun`) measure them on seed 0 of
-those cases.
+those cases. The last column gives the change from `own` to `others-shuffled` and applies the rule: a
+partially observable actor relies on the others' messages only where its drop is larger than the spread of its
+own returns (`own`, evaluation seeds 1-3 and, for a float16 copy, its run's final float32 evaluation) and, as a
+fraction of `own`, larger than the largest drop of its matched controls (the fully observable actors of the same
+algorithm and training length, where the others can tell an agent nothing new).
 
 """
 

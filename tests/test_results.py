@@ -530,3 +530,29 @@ def test_a_committed_probe_is_a_row_of_the_message_section(tmp_path):
     assert (
         "| b3c_coda__hc-k0__e__0 | 0.400 | 0.700 | +0.300 [+0.250] | 0.750 | 0.760 | +0.010 [-0.010] | 0 of 2 |" in text
     )
+
+
+def test_an_ablation_drop_counts_as_reliance_only_beyond_its_noise_and_its_matched_controls(tmp_path):
+    def actor(name, task, own, shuffled, floor, iterations=100_000, dtype=None, final=None):
+        messages = {"own": [own, 5.0], "others-shuffled": [shuffled, 5.0]} | ({"actor_dtype": dtype} if dtype else {})
+        write_run(tmp_path, name, task, "e", 0, [own, own, final or own], True, iterations=iterations,
+                  messages=messages)
+        (tmp_path / name / "noise_floor.json").write_text(json.dumps({"own": floor}))
+        return results.read_run(str(tmp_path / name))
+
+    control = actor("b3c_coda__hc__e__0", "hc", 3000.0, 2850.0, [2990.0, 3010.0, 3005.0])  # a 5 % drop
+    relies = actor("b3c_coda__hc-k1__e__0", "hc-k1", 3000.0, 2700.0, [2980.0, 3000.0, 3020.0])  # 10 %, spread 40
+    like_control = actor("b3c_coda__hc-k0__e__0", "hc-k0", 1000.0, 960.0, [995.0, 1000.0, 1005.0])  # 4 %
+    noisy = actor("b3c_coda__hc-k1__m1__0", "hc-k1", 3000.0, 2700.0, [2650.0, 3100.0, 3000.0])  # spread 450
+    # a float16 copy whose own return is 400 off its run's float32 evaluation: that is noise too
+    half = actor("b3c_coda__hc-k1__m2__0", "hc-k1", 3000.0, 2700.0, [3000.0, 3010.0, 3020.0], dtype="float16",
+                 final=3400.0)
+    longer = actor("b3c_coda__hc-k1__e-m2__0", "hc-k1", 3000.0, 2000.0, [2990.0, 3000.0, 3010.0],
+                   iterations=200_000)
+    runs = [control, relies, like_control, noisy, half, longer]
+    assert results.reliance(control, runs) == "control: -5 %"
+    assert results.reliance(relies, runs).startswith("yes: -10 %, beyond its noise and the controls' largest drop (5 %)")
+    assert results.reliance(like_control, runs) == "no: -4 %, not beyond the controls' largest drop (5 %)"
+    assert results.reliance(noisy, runs) == "no: -10 %, within its noise"
+    assert results.reliance(half, runs) == "no: -10 %, within its noise"
+    assert results.reliance(longer, runs) == "not known: -33 %, beyond its noise; no matched control yet"
