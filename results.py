@@ -619,6 +619,15 @@ def probe_table(runs: list[Run]) -> str:
             f"{mean('beyond_own_encoding'):+.3f} [{min(a['beyond_lo'] for a in agents):+.3f}] | "
             f"{sum(a['beyond_lo'] > 0 for a in agents)} of {len(agents)} |"
         )
+    controls = [r.name for r in probed if not r.args["comm"]]
+    if controls:
+        lines += [
+            "",
+            f"The control without communication ({', '.join(controls)}, B3C on a probed +CODA actor's case "
+            "and seed): its policy layer's output, 256 features of e^i and so of o^i alone, stands in for the message. "
+            "Its (d) - (c) is what a ridge fit gains from more features of o^i alone, the bar a message's gain "
+            "must clear.",
+        ]
     return PROBE_TEXT + "\n".join(lines) + "\n"
 
 

@@ -9,8 +9,8 @@ Each run is a subprocess of b3c_coda.py or omiga_coda.py with one torch thread, 
 would choose (plus `__alpha<value>` off Table 2's alpha, `__obs_<convention>` off the raw observations). A
 finished run is skipped, an unfinished one resumes from its checkpoint, and a failed one is reported with the
 tail of its log while the rest go on. When a run finishes, its run.json, metrics.csv, args.md and dataset.json are
-copied to results/<run>/; a +CODA run also commits its final actor (actor.pt, float32) and its returns under the
-message ablations (messages.json). A rerun (`--suite reruns`: a committed run's setting and seed again, under the
+copied to results/<run>/ with its final actor (actor.pt, float32); a +CODA run also commits its returns under
+the message ablations (messages.json) and its noise floor (noise_floor.json). A rerun (`--suite reruns`: a committed run's setting and seed again, under the
 name plus `__rerun`) is recorded in results/reruns/<run>/ instead. `python results.py` then writes RESULTS.md
 from results/.
 """
@@ -405,14 +405,16 @@ def copy_atomic(source: str, target: str):
 
 
 def collect(spec: Spec, workdir: str, results_dir: str, eval_episodes: int = 0, job=None):
-    """Copy a finished run's record to results/<run>/: run.json, args.md, dataset.json and metrics.csv, and for
-    a +CODA run its final actor (actor.pt), message ablations (messages.json) and noise floor."""
+    """Copy a finished run's record to results/<run>/: run.json, args.md, dataset.json and metrics.csv, its final
+    actor (actor.pt), and for a +CODA run its message ablations (messages.json) and noise floor."""
     run_dir, target = os.path.join(workdir, "runs", spec.name), spec.record(results_dir)
     os.makedirs(target, exist_ok=True)
     for name in ("run.json", "args.md", "dataset.json", "metrics.csv"):  # metrics.csv last: it marks the record
         copy_atomic(os.path.join(run_dir, name), os.path.join(target, name))
+    actor = os.path.join(target, "actor.pt")
+    if not os.path.exists(actor) or (spec.comm and not os.path.exists(os.path.join(target, "messages.json"))):
+        commit_actor(run_dir, target)  # a run without communication's too: the control of the probe
     if spec.comm and not os.path.exists(os.path.join(target, "messages.json")):
-        actor = commit_actor(run_dir, target)
         with open(os.path.join(target, f"messages.json.tmp.{os.getpid()}"), "w") as f:
             json.dump(message_scores(spec, actor, workdir, eval_episodes, job=job), f, indent=1)
         os.replace(os.path.join(target, f"messages.json.tmp.{os.getpid()}"), os.path.join(target, "messages.json"))

@@ -121,8 +121,8 @@ def test_local_sweep_collects_skips_and_resumes(tiny_pp, tmp_path, capsys):
     for name in ("b3c_coda__pp-0.5__pp-tiny.npz__0", "b3c__pp-0.5__pp-tiny.npz__0"):
         folder = tmp_path / "results" / name
         assert sorted(os.listdir(folder)) == sorted(
-            ["args.md", "dataset.json", "metrics.csv", "run.json"]
-            + (["actor.pt", "messages.json", "noise_floor.json"] if "coda" in name else [])
+            ["actor.pt", "args.md", "dataset.json", "metrics.csv", "run.json"]
+            + (["messages.json", "noise_floor.json"] if "coda" in name else [])
         )
     coda = tmp_path / "results" / "b3c_coda__pp-0.5__pp-tiny.npz__0"
     messages = json.load(open(coda / "messages.json"))
