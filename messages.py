@@ -188,11 +188,14 @@ def record_episodes(actor, task: str, episodes: int, seed: int, device, obs_conv
 
 
 def unobserved(task: str) -> list[np.ndarray] | None:
-    """Per agent, the state indices its observation leaves out (MaMuJoCo's K-hop views); None where every agent
-    observes the whole state. Predator-prey's views change with the distances: not a fixed set of indices."""
+    """Per agent, the state indices its observation leaves out; None where every agent observes the whole state.
+    MaMuJoCo: the joints beyond its K-hop view. Predator-prey, whose state is the three predators' observations
+    side by side: the other two's (their positions and velocities, and what each sees of the prey within its view
+    radius)."""
     env = envs.make(task, 1)
     if envs.parse_task(task)[0] == "pp":
-        raise ValueError(f"--probe: {task}'s views depend on the distances (no fixed unobserved part of the state)")
+        blocks = np.arange(env.state_dim).reshape(env.n_agents, env.obs_dim)
+        return [np.delete(blocks, i, axis=0).ravel() for i in range(env.n_agents)]
     hidden = [np.setdiff1d(np.arange(env.state_dim), view) for view in env.obs_index]
     return None if all(len(h) == 0 for h in hidden) else hidden
 

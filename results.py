@@ -583,18 +583,19 @@ def message_table(runs: list[Run], table: dict) -> str:
 
 PROBE_TEXT = """
 **A probe of what the messages carry** (`python messages.py <actor> --probe probe.json`). Each committed
-partially observable MuJoCo +CODA actor's 32 evaluation episodes are recorded; for every agent i a ridge
-regression, fitted on the first 24 episodes and scored on the last 8, predicts the state entries that o^i leaves
-out (the joints beyond its K-hop view) from (a) o^i alone, (b) o^i with the communication module's output that
-its policy layer reads, (c) o^i with its own encoding e^i (256 nonlinear features of o^i alone) and (d) all three.
-R^2 is the mean over the agents; a gain's bracket holds the lowest of the agents' 95 % bootstrap lower bounds
-(over the held-out episodes), and the last column counts the agents whose (d) - (c) interval lies above 0.
-The control (c) matters: a running gait couples the joints, so features of an agent's own joints predict much
-of the others'. Only (d) - (c) says that the 8 numbers an agent hears hold, linearly, something about the joints
-it cannot see that its own observation does not. What the probe does not show: that the policy uses it (the
-ablation above asks that), or what a nonlinear read-out would find. The swimmer's actors (trained in its earlier
-joint axes) and predator-prey (whose unobserved part changes with the distances) are not probed.
-
+partially observable +CODA actor's evaluation episodes are recorded (32 on MuJoCo, 100 on predator-prey); for
+every agent i a ridge regression, fitted on the first three quarters of the episodes and scored on the last,
+predicts the state entries that o^i leaves out (on MuJoCo the joints beyond its K-hop view; on predator-prey,
+whose state is the three predators' observations side by side, the other two's) from (a) o^i alone, (b) o^i with
+the communication module's output that its policy layer reads, (c) o^i with its own encoding e^i (256 nonlinear
+features of o^i alone) and (d) all three. R^2 is the mean over the agents; a gain's bracket holds the lowest of
+the agents' 95 % bootstrap lower bounds (over the held-out episodes), and the last column counts the agents whose
+(d) - (c) interval lies above 0. The control (c) matters: a running gait couples the joints, so features of an
+agent's own joints predict much of the others'. Only (d) - (c) says that the 8 numbers an agent hears hold,
+linearly, something about what it cannot see that its own observation does not. On predator-prey (c) falls below
+(a): 256 features fitted on 75 episodes of at most 50 steps overfit, so there (b) - (a) is the measure. What the
+probe does not show: that the policy uses it (the ablation above asks that), or what a nonlinear read-out would
+find. The swimmer's actors (trained in its earlier joint axes) are not probed.
 """
 
 

@@ -150,6 +150,12 @@ def test_the_probe_knows_what_each_view_leaves_out_and_says_so_where_nothing_is(
     for view, left_out in zip(env.obs_index, hidden):
         assert not set(view) & set(left_out) and set(view) | set(left_out) == set(range(env.state_dim))
     assert messages.unobserved("hc") is None
+    # predator-prey: what an agent does not observe is the other predators' observations, the rest of the state
+    env = envs.make("pp-0.5", 4, seed=0)
+    obs, state = env.reset()
+    for i, left_out in enumerate(messages.unobserved("pp-0.5")):
+        assert len(left_out) == 32
+        np.testing.assert_array_equal(np.delete(state, left_out, axis=1), obs[:, i])
     torch.manual_seed(0)
     actor = b3c_coda.Actor(6, 17, 1, 16, comm=True)
     model = {"n_agents": 6, "obs_dim": 17, "act_dim": 1, "obs_convention": "raw", "dataset_return_mean": 1.0}
