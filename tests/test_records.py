@@ -576,3 +576,28 @@ def test_a_dataset_path_with_a_slash_names_the_run_and_a_refused_dataset_leaves_
     assert refused != 0 and "junk.npz" in refused_err and "Traceback" not in refused_err
     assert sorted(os.listdir(tmp_path / "runs")) == ["b3c_coda__pp-0.5__pp.npz__0"]
     assert record.default_run_name("b3c", b3c_coda.Args(dataset=missing + "/", comm=False)) == "b3c__hc-k1__Expert__0"
+
+
+def test_sigusr2_stops_a_run_after_its_next_checkpoint_and_resume_gives_the_uninterrupted_record(tiny_pp, tmp_path):
+    """What Slurm sends ahead of a time limit or a preemption: the run ends right after its next checkpoint with
+    exit status record.STOPPED, and --resume continues it to the record of a run never stopped."""
+    args = ["--task", "pp-0.5", "--dataset", tiny_pp, "--iterations", "600", "--log-every", "10", "--eval-every",
+            "300", "--eval-episodes", "1", "--hidden", "32", "--threads", "1"]
+    script = [sys.executable, os.path.join(ROOT, "b3c_coda.py"), *args]
+    straight = subprocess.run([*script, "--run-name", "straight"], cwd=tmp_path, capture_output=True, text=True)
+    assert straight.returncode == 0, straight.stderr
+    stopped = subprocess.Popen([*script, "--run-name", "stopped"], cwd=tmp_path, stdout=subprocess.PIPE, text=True)
+    metrics = tmp_path / "runs" / "stopped" / "metrics.csv"
+    deadline = time.time() + 120
+    while not metrics.exists():  # its first row: training has begun
+        assert time.time() < deadline and stopped.poll() is None
+        time.sleep(0.05)
+    stopped.send_signal(signal.SIGUSR2)
+    out, _ = stopped.communicate(timeout=120)
+    assert stopped.returncode == record.STOPPED, out
+    at = torch.load(tmp_path / "runs" / "stopped" / "checkpoint.pt", weights_only=True)["iteration"]
+    assert 0 < at < 600 and f"stopped by SIGUSR2 at iteration {at:,}, after its checkpoint" in out
+    resumed = subprocess.run([*script, "--run-name", "stopped", "--resume"], cwd=tmp_path, capture_output=True,
+                             text=True)
+    assert resumed.returncode == 0, resumed.stderr
+    assert losses_and_evaluations(metrics) == losses_and_evaluations(tmp_path / "runs" / "straight" / "metrics.csv")
