@@ -578,8 +578,9 @@ class SlurmJob:
 @dataclass
 class Args:
     suite: str | None = None
-    """a named grid (tier1, tier2, tier3, obs, headline-1e6, omiga-full, b3c-partial, reruns, omiga-full-seeds,
-    b3c-partial-seeds, omiga-partial, b3c-full, predator-prey; RESULTS.md); or give the grid with the options below"""
+    """a named grid (tier1, tier2, tier3, obs, headline-1e6, full-1e6, omiga-full, b3c-partial, reruns,
+    omiga-full-seeds, b3c-partial-seeds, omiga-partial, b3c-full, predator-prey; RESULTS.md); or give the grid with
+    the options below"""
     algorithms: tuple[Literal["b3c", "omiga"], ...] = ("b3c",)
     """algorithms of an ad-hoc grid"""
     tasks: tuple[str, ...] = ()
