@@ -589,8 +589,8 @@ predicts the state entries that o^i leaves out (on MuJoCo the joints beyond its 
 whose state is the three predators' observations side by side, the other two's) from (a) o^i alone, (b) o^i with
 the communication module's output that its policy layer reads, (c) o^i with its own encoding e^i (256 nonlinear
 features of o^i alone) and (d) all three. R^2 is the mean over the agents; a gain's bracket holds the lowest of
-the agents' 95 % bootstrap lower bounds (over the held-out episodes), and the last column counts the agents whose
-(d) - (c) interval lies above 0. The control (c) matters: a running gait couples the joints, so features of an
+the agents' 95 % bootstrap lower bounds (over the held-out episodes), and the last two columns count the agents whose
+(d) - (c) interval lies above 0 and above what the control without communication gains (below the table). The control (c) matters: a running gait couples the joints, so features of an
 agent's own joints predict much of the others'. Only (d) - (c) says that the 8 numbers an agent hears hold,
 linearly, something about what it cannot see that its own observation does not. On predator-prey (c) falls below
 (a): 256 features fitted on 75 episodes of at most 50 steps overfit, so there (b) - (a) is the measure. What the
@@ -599,14 +599,26 @@ find. The swimmer's actors (trained in its earlier joint axes) are not probed.
 """
 
 
+def probe_bars(probed: list[Run]) -> dict[str, float]:
+    """task -> the bar a message's (d) - (c) must clear there: the largest upper bound of (d) - (c) among the
+    agents of that task's control actors (trained without communication, whose policy layer stands in for the
+    message), what a ridge fit gains from more features of o^i alone."""
+    bars = {}
+    for r in probed:
+        if not r.args["comm"]:
+            bars[r.args["task"]] = max(bars.get(r.args["task"], -np.inf), max(a["beyond_hi"] for a in r.probe["agents"]))
+    return bars
+
+
 def probe_table(runs: list[Run]) -> str:
     probed = sorted((r for r in runs if r.probe and r.probe.get("agents")), key=lambda r: r.name)
     if not probed:
         return ""
+    bars = probe_bars(probed)
     lines = [
         "| run | R^2 (a) o^i | (b) o^i + message | gain (b) - (a) | (c) o^i + own encoding | (d) all | "
-        "gain (d) - (c) | agents with (d) - (c) above 0 |",
-        "|---|---|---|---|---|---|---|---|",
+        "gain (d) - (c) | agents with (d) - (c) above 0 | agents with (d) - (c) above the control's |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in probed:
         agents = r.probe["agents"]
@@ -614,20 +626,29 @@ def probe_table(runs: list[Run]) -> str:
         def mean(key):
             return float(np.mean([a[key] for a in agents]))
 
+        if not r.args["comm"]:
+            beyond_control = "(the control)"
+        elif r.args["task"] in bars:
+            beyond_control = f"{sum(a['beyond_lo'] > bars[r.args['task']] for a in agents)} of {len(agents)}"
+        else:
+            beyond_control = "no control on this task"
         lines.append(
             f"| {r.name} | {mean('r2_obs'):.3f} | {mean('r2_obs_and_message'):.3f} | {mean('difference'):+.3f} "
             f"[{min(a['lo'] for a in agents):+.3f}] | {mean('r2_obs_and_own_encoding'):.3f} | {mean('r2_all'):.3f} | "
             f"{mean('beyond_own_encoding'):+.3f} [{min(a['beyond_lo'] for a in agents):+.3f}] | "
-            f"{sum(a['beyond_lo'] > 0 for a in agents)} of {len(agents)} |"
+            f"{sum(a['beyond_lo'] > 0 for a in agents)} of {len(agents)} | {beyond_control} |"
         )
-    controls = [r.name for r in probed if not r.args["comm"]]
+    controls = [r for r in probed if not r.args["comm"]]
     if controls:
         lines += [
             "",
-            f"The control without communication ({', '.join(controls)}, B3C on a probed +CODA actor's case "
-            "and seed): its policy layer's output, 256 features of e^i and so of o^i alone, stands in for the message. "
-            "Its (d) - (c) is what a ridge fit gains from more features of o^i alone, the bar a message's gain "
-            "must clear.",
+            f"The control without communication ({', '.join(r.name for r in controls)}, B3C on a probed +CODA "
+            "actor's case and seed): its policy layer's output, 256 features of e^i and so of o^i alone, stands in "
+            "for the message. Its (d) - (c) is what a ridge fit gains from more features of o^i alone; the last "
+            "column counts an agent only where its (d) - (c) interval lies above the largest upper bound among the "
+            "control's agents on the same task ("
+            + ", ".join(f"{task}: {bar:+.3f}" for task, bar in sorted(bars.items()))
+            + "). A control on one task is no bar for another, whose agents leave other joints unobserved.",
         ]
     return PROBE_TEXT + "\n".join(lines) + "\n"
 

@@ -510,26 +510,29 @@ def test_interval_verdict_names_what_the_interval_measures():
     )
 
 
-def test_a_committed_probe_is_a_row_of_the_message_section(tmp_path):
+def test_a_committed_probe_is_a_row_of_the_message_section_judged_against_its_tasks_control(tmp_path):
     write_run(tmp_path, "b3c__hc-k0__e__0", "hc-k0", "e", 0, [100, 200, 300], False)
     write_run(tmp_path, "b3c_coda__hc-k0__e__0", "hc-k0", "e", 0, [100, 200, 300], True)
-    agent = {
-        "r2_obs": 0.4,
-        "r2_obs_and_message": 0.7,
-        "difference": 0.3,
-        "lo": 0.25,
-        "hi": 0.35,
-        "r2_obs_and_own_encoding": 0.75,
-        "r2_all": 0.76,
-        "beyond_own_encoding": 0.01,
-        "beyond_lo": -0.01,
-        "beyond_hi": 0.03,
-    }
-    (tmp_path / "b3c_coda__hc-k0__e__0" / "probe.json").write_text(json.dumps({"agents": [agent, agent]}))
+    write_run(tmp_path, "b3c_coda__hc-k1__e__0", "hc-k1", "e", 0, [100, 200, 300], True)
+
+    def agent(beyond_lo, beyond_hi):
+        return {"r2_obs": 0.4, "r2_obs_and_message": 0.7, "difference": 0.3, "lo": 0.25, "hi": 0.35,
+                "r2_obs_and_own_encoding": 0.75, "r2_all": 0.76, "beyond_own_encoding": 0.01,
+                "beyond_lo": beyond_lo, "beyond_hi": beyond_hi}
+
+    # the control's agents gain up to +0.005 from more features of o^i alone: an agent at +0.004 is above 0 only
+    control = [agent(0.001, 0.002), agent(0.002, 0.005)]
+    coda = [agent(-0.01, 0.03), agent(0.004, 0.02), agent(0.006, 0.02)]
+    (tmp_path / "b3c__hc-k0__e__0" / "probe.json").write_text(json.dumps({"agents": control}))
+    (tmp_path / "b3c_coda__hc-k0__e__0" / "probe.json").write_text(json.dumps({"agents": coda}))
+    (tmp_path / "b3c_coda__hc-k1__e__0" / "probe.json").write_text(json.dumps({"agents": coda}))
     text, _, _ = results.report(str(tmp_path), reps=50)
-    assert (
-        "| b3c_coda__hc-k0__e__0 | 0.400 | 0.700 | +0.300 [+0.250] | 0.750 | 0.760 | +0.010 [-0.010] | 0 of 2 |" in text
-    )
+    row = "| 0.400 | 0.700 | +0.300 [+0.250] | 0.750 | 0.760 | +0.010 [-0.010] | 2 of 3 |"
+    assert f"| b3c_coda__hc-k0__e__0 {row} 1 of 3 |" in text
+    assert f"| b3c_coda__hc-k1__e__0 {row} no control on this task |" in text
+    assert "| b3c__hc-k0__e__0 | 0.400 | 0.700 | +0.300 [+0.250] | 0.750 | 0.760 | +0.010 [+0.001] | 2 of 2 | " \
+           "(the control) |" in text
+    assert "(hc-k0: +0.005)" in text
 
 
 def test_an_ablation_drop_counts_as_reliance_only_beyond_its_noise_and_its_matched_controls(tmp_path):
