@@ -642,11 +642,11 @@ def probe_table(runs: list[Run]) -> str:
     if controls:
         lines += [
             "",
-            f"The control without communication ({', '.join(r.name for r in controls)}, B3C on a probed +CODA "
-            "actor's case and seed): its policy layer's output, 256 features of e^i and so of o^i alone, stands in "
-            "for the message. Its (d) - (c) is what a ridge fit gains from more features of o^i alone; the last "
+            f"The controls without communication ({', '.join(r.name for r in controls)}: B3C on the case and seed "
+            "of a probed +CODA actor): the policy layer's output, 256 features of e^i and so of o^i alone, stands in "
+            "for the message. Their (d) - (c) is what a ridge fit gains from more features of o^i alone; the last "
             "column counts an agent only where its (d) - (c) interval lies above the largest upper bound among the "
-            "control's agents on the same task ("
+            "control agents of the same task ("
             + ", ".join(f"{task}: {bar:+.3f}" for task, bar in sorted(bars.items()))
             + "). A control on one task is no bar for another, whose agents leave other joints unobserved.",
         ]
