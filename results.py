@@ -525,6 +525,7 @@ def message_table(runs: list[Run], table: dict) -> str:
         + " | relies on the others' messages |",
         "|---|---|---|---|" + "---|" * len(ABLATIONS) + "---|",
     ]
+    verdict = {r.name: reliance(r, rows) for r in rows}
     for r in rows:
         family = r.column.split("_")[0]
         base = [b.score for b in table[r.case].get(family, []) if b.seed == r.seed and same_rollout(b, r)]
@@ -535,19 +536,18 @@ def message_table(runs: list[Run], table: dict) -> str:
         lines.append(
             f"| {r.name} | {observability} | {f'{base[0]:.1f}' if base else '-'} | {spread} | "
             + " | ".join(cells)
-            + f" | {reliance(r, rows)} |"
+            + f" | {verdict[r.name]} |"
         )
-    verdicts = [reliance(r, rows) for r in rows if r.args["task"] not in FULLY_OBSERVABLE]
+    verdicts = [verdict[r.name] for r in rows if r.args["task"] not in FULLY_OBSERVABLE]
+    any_control = [c for c in rows if verdict[c.name].startswith("control")]
     controls = {c.column: [] for c in rows}
-    for c in rows:
-        if reliance(c, rows).startswith("control"):
-            controls[c.column].append(f"{c.args['iterations']:.0e}".replace("e+0", "e"))
-    any_control = [c for c in rows if reliance(c, rows).startswith("control")]
+    for c in any_control:
+        controls[c.column].append(f"{c.args['iterations']:.0e}".replace("e+0", "e"))
     widest = max(any_control, key=relative_drop, default=None)
     beyond_any = [
         r.name
         for r in rows
-        if reliance(r, rows).startswith("yes")
+        if verdict[r.name].startswith("yes")
         and relative_drop(r) > max(relative_drop(c) for c in any_control if c.args["iterations"] == r.args["iterations"])
     ]
     halves = [abs(r.messages["own"][0] - r.evaluations[-1][1]) for r in rows if r.messages.get("actor_dtype") == "float16"]
@@ -589,9 +589,10 @@ predicts the state entries that o^i leaves out (on MuJoCo the joints beyond its 
 whose state is the three predators' observations side by side, the other two's) from (a) o^i alone, (b) o^i with
 the communication module's output that its policy layer reads, (c) o^i with its own encoding e^i (256 nonlinear
 features of o^i alone) and (d) all three. R^2 is the mean over the agents; a gain's bracket holds the lowest of
-the agents' 95 % bootstrap lower bounds (over the held-out episodes), and the last two columns count the agents whose
-(d) - (c) interval lies above 0 and above what the control without communication gains (below the table). The control (c) matters: a running gait couples the joints, so features of an
-agent's own joints predict much of the others'. Only (d) - (c) says that the 8 numbers an agent hears hold,
+the agents' 95 % bootstrap lower bounds (over the held-out episodes), and the last two columns count the agents
+whose (d) - (c) interval lies above 0 and above what the control without communication gains (below the table).
+The control (c) matters: a running gait couples the joints, so features of an agent's own joints predict much of
+the others'. Only (d) - (c) says that the 8 numbers an agent hears hold,
 linearly, something about what it cannot see that its own observation does not. On predator-prey (c) falls below
 (a): 256 features fitted on 75 episodes of at most 50 steps overfit, so there (b) - (a) is the measure. What the
 probe does not show: that the policy uses it (the ablation above asks that), or what a nonlinear read-out would

@@ -30,7 +30,7 @@ from itertools import product
 from typing import Literal
 
 ROOT = os.path.dirname(os.path.abspath(__file__))
-STOPPED = 75  # record.STOPPED: the exit status of a run that SIGUSR2 stopped at a checkpoint
+STOPPED = 75  # record.STOPPED, the exit status of a run that SIGUSR2 stopped at a checkpoint (copied: no torch here)
 SCRIPTS = {"b3c": "b3c_coda.py", "omiga": "omiga_coda.py"}
 PROTOCOL = {"iterations": 100_000, "eval_every": 10_000}  # RESULTS.md's protocol
 
