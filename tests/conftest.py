@@ -19,6 +19,12 @@ import mappo  # noqa: E402
 torch.set_num_threads(1)  # one thread per test process: `-n 2` runs two of them, one per core
 
 
+def pytest_collection_modifyitems(items):
+    """The one-node Slurm test first: it spends most of its minutes waiting on Slurm, so that under
+    `-n 2 --dist worksteal` the rest of the suite runs beside it instead of after it."""
+    items.sort(key=lambda item: item.path.name != "test_slurm.py")
+
+
 def write_policy(path, task, seed=0, hidden=16):
     """An untrained mappo.py policy snapshot, as the trainer writes it."""
     torch.manual_seed(seed)

@@ -18,7 +18,7 @@ import sweep
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CLUSTER = os.path.join(ROOT, "tests", "slurm_cluster.sh")
-ITERATIONS, EVAL_EVERY = 3000, 1000  # checkpoints every 1000 (--log-every), one after the stop signal
+ITERATIONS, EVAL_EVERY = 1500, 500  # a checkpoint at every evaluation: the stop signal lands before the second
 
 
 @pytest.fixture
