@@ -200,19 +200,36 @@ def unobserved(task: str) -> list[np.ndarray] | None:
     return None if all(len(h) == 0 for h in hidden) else hidden
 
 
-def ridge_r2(train_x, train_y, test_x, test_y, penalty: float = 1e-2) -> np.ndarray:
-    """Held-out R^2 of each test row group's fit: ridge regression of y on x (both standardised on the training
-    rows; penalty on the standardised weights), scored on the test rows as 1 - SSE / SST pooled over y's columns,
-    SST about the training mean. Returns the per-row squared errors and squared deviations, summed over columns,
-    so that resampled rows give resampled R^2."""
+PENALTIES = 10.0 ** np.arange(-3, 4)  # the ridge penalties cross-validation chooses from
+
+
+def ridge_r2(train_x, train_y, train_groups, test_x, test_y, folds: int = 4) -> tuple[np.ndarray, float]:
+    """Held-out fit of a ridge regression of y on x (both standardised on the training rows; penalty on the
+    standardised weights, chosen from PENALTIES by cross-validation over `folds` folds of whole training groups,
+    the episodes): on the test rows, the per-row squared errors and squared deviations about the training mean,
+    summed over y's columns, so that R^2 = 1 - SSE / SST over any resampling of the rows. Returns them, (2, rows),
+    and the chosen penalty."""
     mean_x, std_x = train_x.mean(0), train_x.std(0) + 1e-8
     mean_y, std_y = train_y.mean(0), train_y.std(0) + 1e-8
     X = np.c_[(train_x - mean_x) / std_x, np.ones(len(train_x))]
     Y = (train_y - mean_y) / std_y
-    weights = np.linalg.solve(X.T @ X + penalty * len(X) * np.eye(X.shape[1]), X.T @ Y)
+
+    def solutions(X, Y):  # the ridge weights for every penalty, from one eigendecomposition of X^T X
+        eigenvalues, V = np.linalg.eigh(X.T @ X)
+        projected = V.T @ (X.T @ Y)
+        return [V @ (projected / (eigenvalues + penalty * len(X))[:, None]) for penalty in PENALTIES]
+
+    fold = np.unique(train_groups, return_inverse=True)[1] % folds
+    validation_error = np.zeros(len(PENALTIES))
+    for k in range(folds):
+        held = fold == k
+        for p, weights in enumerate(solutions(X[~held], Y[~held])):
+            validation_error[p] += ((Y[held] - X[held] @ weights) ** 2).sum()
+    best = int(validation_error.argmin())
+    weights = solutions(X, Y)[best]
     predicted = np.c_[(test_x - mean_x) / std_x, np.ones(len(test_x))] @ weights
     target = (test_y - mean_y) / std_y
-    return np.stack([((target - predicted) ** 2).sum(1), (target**2).sum(1)])  # (2, rows): SSE, SST
+    return np.stack([((target - predicted) ** 2).sum(1), (target**2).sum(1)]), float(PENALTIES[best])
 
 
 def probe(recording: dict, hidden: list[np.ndarray], test_fraction: float = 0.25, reps: int = 1000) -> list[dict]:
@@ -221,7 +238,8 @@ def probe(recording: dict, hidden: list[np.ndarray], test_fraction: float = 0.25
     control, from (c) o^i with the agent's own encoding e^i (256 nonlinear features of o^i alone) and (d) all three:
     a rich function of o^i can predict much of the rest (the gait couples the joints), so the messages carry what
     o^i does not only where (d) clears (c). R^2 of each, and the gains (b) - (a) and (d) - (c) with 95 % bootstrap
-    intervals over the held-out episodes."""
+    intervals over the held-out episodes. Each fit's ridge penalty is cross-validated on the training episodes, so
+    that features too many for the rows (256 on predator-prey's short episodes) shrink instead of overfitting."""
     episode = recording["episode"]
     test = episode >= np.quantile(np.unique(episode), 1 - test_fraction)
     rng, results = np.random.default_rng(0), []
@@ -231,7 +249,8 @@ def probe(recording: dict, hidden: list[np.ndarray], test_fraction: float = 0.25
         obs, message, target = recording["obs"][:, i], recording["message"][:, i], recording["state"][:, columns]
         encoding = recording["encoding"][:, i]
         features = (obs, np.c_[obs, message], np.c_[obs, encoding], np.c_[obs, encoding, message])
-        fits = [ridge_r2(x[~test], target[~test], x[test], target[test]) for x in features]
+        fits, penalties = zip(*(ridge_r2(x[~test], target[~test], episode[~test], x[test], target[test])
+                                for x in features))
 
         def gains(rows):  # (b) - (a), (d) - (c)
             a, b, c, d = (1 - fit[0][rows].sum() / fit[1][rows].sum() for fit in fits)
@@ -244,7 +263,7 @@ def probe(recording: dict, hidden: list[np.ndarray], test_fraction: float = 0.25
         results.append({"agent": i, "unobserved": len(columns), "r2_obs": a, "r2_obs_and_message": b,
                         "difference": b - a, "lo": float(lo), "hi": float(hi), "r2_obs_and_own_encoding": c,
                         "r2_all": d, "beyond_own_encoding": d - c, "beyond_lo": float(beyond_lo),
-                        "beyond_hi": float(beyond_hi)})
+                        "beyond_hi": float(beyond_hi), "penalties": list(penalties)})
     return results
 
 

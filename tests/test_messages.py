@@ -144,6 +144,18 @@ def test_the_probe_finds_what_a_message_carries_and_nothing_in_noise():
         assert agent["beyond_lo"] < 0.02
 
 
+def test_the_probe_does_not_overfit_features_too_many_for_the_rows():
+    """Few short episodes and many noise features (as 256 encodings on predator-prey): a fixed small penalty fits
+    the noise and scores far below zero on the held-out episodes; the cross-validated one shrinks it to about 0."""
+    recording = synthetic_recording(False, episodes=12, steps=12)
+    rng = np.random.default_rng(1)
+    recording["encoding"] = np.repeat(rng.normal(size=(12 * 12, 1, 120)), 2, 1)
+    for agent in messages.probe(recording, [np.array([3, 4]), np.array([3, 4])], reps=50):
+        assert agent["r2_obs_and_own_encoding"] > -0.1 and agent["r2_all"] > -0.1
+        assert -0.05 < agent["beyond_lo"] <= agent["beyond_hi"] < 0.05
+        assert max(agent["penalties"][2:]) >= 1  # the noise features got a large penalty
+
+
 def test_the_probe_knows_what_each_view_leaves_out_and_says_so_where_nothing_is(tmp_path):
     hidden = messages.unobserved("hc-k0")
     env = envs.make("hc-k0", 1)
