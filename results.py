@@ -592,11 +592,13 @@ features of o^i alone) and (d) all three. R^2 is the mean over the agents; a gai
 the agents' 95 % bootstrap lower bounds (over the held-out episodes), and the last two columns count the agents
 whose (d) - (c) interval lies above 0 and above what the control without communication gains (below the table).
 The control (c) matters: a running gait couples the joints, so features of an agent's own joints predict much of
-the others'. Only (d) - (c) says that the 8 numbers an agent hears hold,
-linearly, something about what it cannot see that its own observation does not. On predator-prey (c) falls below
-(a): 256 features fitted on 75 episodes of at most 50 steps overfit, so there (b) - (a) is the measure. What the
-probe does not show: that the policy uses it (the ablation above asks that), or what a nonlinear read-out would
-find. The swimmer's actors (trained in its earlier joint axes) are not probed.
+the others'. Only (d) - (c) says that the 8 numbers an agent hears hold, linearly, something about what it cannot
+see that its own observation does not. Each fit's ridge penalty is chosen by four-fold cross-validation over the
+training episodes, so that features too many for the rows (256 fitted on 75 predator-prey episodes of at most 50
+steps) shrink instead of overfitting, and each held-out feature is clipped to its training range, so that a rarely
+active unit of e^i does not extrapolate. What the probe does not show: that the policy uses it (the ablation above
+asks that), or what a nonlinear read-out would find. The swimmer's actors (trained in its earlier joint axes) are
+not probed.
 """
 
 
@@ -643,11 +645,11 @@ def probe_table(runs: list[Run]) -> str:
     if controls:
         lines += [
             "",
-            f"The controls without communication ({', '.join(r.name for r in controls)}: B3C on the case and seed "
-            "of a probed +CODA actor): the policy layer's output, 256 features of e^i and so of o^i alone, stands in "
-            "for the message. Their (d) - (c) is what a ridge fit gains from more features of o^i alone; the last "
-            "column counts an agent only where its (d) - (c) interval lies above the largest upper bound among the "
-            "control agents of the same task ("
+            f"The controls without communication ({', '.join(r.name for r in controls)}: B3C or OMIGA without "
+            "communication on the case and seed of a probed +CODA actor): the policy layer's output, 256 features "
+            "of e^i and so of o^i alone, stands in for the message. Their (d) - (c) is what a ridge fit gains from "
+            "more features of o^i alone; the last column counts an agent only where its (d) - (c) interval lies "
+            "above the largest upper bound among the control agents of the same task ("
             + ", ".join(f"{task}: {bar:+.3f}" for task, bar in sorted(bars.items()))
             + "). A control on one task is no bar for another, whose agents leave other joints unobserved.",
         ]

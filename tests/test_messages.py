@@ -156,6 +156,17 @@ def test_the_probe_does_not_overfit_features_too_many_for_the_rows():
         assert max(agent["penalties"][2:]) >= 1  # the noise features got a large penalty
 
 
+def test_a_feature_far_outside_its_training_range_does_not_wreck_the_fit():
+    """A unit that fires once in training and strongly in a held-out episode (as a rarely active ReLU of an
+    encoding) is clipped to its training range instead of extrapolated."""
+    recording = synthetic_recording(True)
+    rare = np.zeros((len(recording["episode"]), 2, 1))
+    rare[3], rare[-5] = 1.0, 500.0  # a training row and a row of the last, held-out episode
+    recording["encoding"] = np.concatenate([recording["encoding"], rare], 2)
+    for agent in messages.probe(recording, [np.array([3, 4]), np.array([3, 4])], reps=50):
+        assert abs(agent["r2_obs_and_own_encoding"]) < 0.05 and agent["r2_all"] > 0.95  # -2.6 and 0.985 unclipped
+
+
 def test_the_probe_knows_what_each_view_leaves_out_and_says_so_where_nothing_is(tmp_path):
     hidden = messages.unobserved("hc-k0")
     env = envs.make("hc-k0", 1)
