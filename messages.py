@@ -52,8 +52,9 @@ class Args:
     """an mp4 of the first episode of each evaluation, under videos/ beside the model file"""
     probe: str = ""
     """write to this JSON, per agent, how well ridge regression predicts the state entries the agent does not
-    observe from its observation alone and with its policy layer's message input (held-out R^2, the last quarter
-    of the evaluation episodes), with a bootstrap interval of the difference over those episodes"""
+    observe from its observation alone, with its policy layer's message input, with its own encoding e^i, and with
+    both (held-out R^2, the last quarter of the evaluation episodes), with bootstrap intervals of what the message
+    input adds, over those episodes"""
     device: str = "auto"
     """cpu, cuda, or auto (cuda when available)"""
     threads: int = 0
