@@ -211,6 +211,7 @@ def ridge_r2(train_x, train_y, train_groups, test_x, test_y, folds: int = 4) -> 
     far outside it in a held-out episode): on the test rows, the per-row squared errors and squared deviations
     about the training mean, summed over y's columns, so that R^2 = 1 - SSE / SST over any resampling of the rows.
     Returns them, (2, rows), and the chosen penalty."""
+    test_x = np.clip(test_x, train_x.min(0), train_x.max(0))  # no extrapolation beyond the training range
     mean_x, std_x = train_x.mean(0), train_x.std(0) + 1e-8
     mean_y, std_y = train_y.mean(0), train_y.std(0) + 1e-8
     X = np.c_[(train_x - mean_x) / std_x, np.ones(len(train_x))]
@@ -229,8 +230,7 @@ def ridge_r2(train_x, train_y, train_groups, test_x, test_y, folds: int = 4) -> 
             validation_error[p] += ((Y[held] - X[held] @ weights) ** 2).sum()
     best = int(validation_error.argmin())
     weights = solutions(X, Y)[best]
-    test_x = np.clip((test_x - mean_x) / std_x, X[:, :-1].min(0), X[:, :-1].max(0))  # no extrapolation
-    predicted = np.c_[test_x, np.ones(len(test_x))] @ weights
+    predicted = np.c_[(test_x - mean_x) / std_x, np.ones(len(test_x))] @ weights
     target = (test_y - mean_y) / std_y
     return np.stack([((target - predicted) ** 2).sum(1), (target**2).sum(1)]), float(PENALTIES[best])
 

@@ -596,9 +596,10 @@ the others'. Only (d) - (c) says that the 8 numbers an agent hears hold, linearl
 see that its own observation does not. Each fit's ridge penalty is chosen by four-fold cross-validation over the
 training episodes, so that features too many for the rows (256 fitted on 75 predator-prey episodes of at most 50
 steps) shrink instead of overfitting, and each held-out feature is clipped to its training range, so that a rarely
-active unit of e^i does not extrapolate. On predator-prey (c) still lies 0.01-0.03 below (a), so both gains are
-read there. What the probe does not show: that the policy uses it (the ablation above asks that), or what a
-nonlinear read-out would find. The swimmer's actors (trained in its earlier joint axes) are not probed.
+active unit of e^i does not extrapolate. On predator-prey (c) still lies a little below (a) (the table's
+columns), so both gains are read there. What the probe does not show: that the policy uses it (the ablation above
+asks that), or what a nonlinear read-out would find. The swimmer's actors (trained in its earlier joint axes) are
+not probed.
 """
 
 
