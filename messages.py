@@ -43,6 +43,9 @@ class Args:
     """evaluation episodes run in parallel (0: 32 for MaMuJoCo, 100 for predator-prey)"""
     seed: int = 0
     """seed of the evaluation environments (and of the shuffles)"""
+    noise_floor: tuple[int, ...] = ()
+    """also evaluate the actor's own messages on the evaluation environments of each of these seeds: how far its
+    return moves with the episodes alone, the band an ablation's drop must clear"""
     output: str = ""
     """also write the evaluations (for each --messages value: return mean and std, normalised score) to this JSON"""
     attention_map: str = ""
@@ -328,6 +331,12 @@ def main(args: Args):
         if frames:
             name = f"{os.path.splitext(os.path.basename(args.model))[0]}_messages_{messages}.mp4"
             record.write_video(os.path.join(os.path.dirname(os.path.abspath(args.model)), "videos", name), frames, task)
+    floor = []
+    for seed in args.noise_floor:
+        mean, _ = evaluate(module, actor, saved, episodes, seed, device)
+        floor.append(mean)
+        print(f"{args.model} ({task}, messages own, evaluation seed {seed}): return {mean:.1f} over {episodes} "
+              f"episodes")
     if args.probe:
         if episodes < 8:
             raise SystemExit(f"error: --probe holds out the last quarter of the episodes: give --eval-episodes 8 or "
@@ -356,8 +365,11 @@ def main(args: Args):
                            f"{run_folder_name(args.model)}: {episodes} episodes")
         print(f"wrote {args.attention_map}: mean attention weights (rows: who listens) and attention entropy")
     if args.output:
-        record.write_text_atomic(args.output, json.dumps({"model": args.model, "task": task, "episodes": episodes,
-                                                          "seed": args.seed, "evaluations": evaluations}, indent=1))
+        written = {"model": args.model, "task": task, "episodes": episodes, "seed": args.seed,
+                   "evaluations": evaluations}
+        if args.noise_floor:
+            written["noise_floor"] = {"seeds": list(args.noise_floor), "own": floor}
+        record.write_text_atomic(args.output, json.dumps(written, indent=1))
 
 
 if __name__ == "__main__":

@@ -353,49 +353,28 @@ def commit_actor(run_dir: str, target: str) -> str:
 NOISE_FLOOR_SEEDS = (1, 2, 3)
 
 
-def message_scores(spec: Spec, actor: str, workdir: str, eval_episodes: int, ablations=ABLATIONS, job=None) -> dict:
-    """The committed actor's return under each message ablation, on the evaluation episodes of spec's seed (one
-    messages.py run, as JSON; `job` as for run_one)."""
+def message_scores(spec: Spec, actor: str, workdir: str, eval_episodes: int, job=None) -> tuple[dict, dict]:
+    """The committed actor's return under each message ablation on the evaluation episodes of spec's seed
+    (messages.json), and its own return on those of NOISE_FLOOR_SEEDS (noise_floor.json): one messages.py run
+    (`job` as for run_one)."""
     output = os.path.join(workdir, "logs", f"{spec.name}.messages.json")
-    process = subprocess.Popen(
-        child(
-            [
-                sys.executable,
-                os.path.join(ROOT, "messages.py"),
-                actor,
-                "--messages",
-                *ablations,
-                "--seed",
-                str(spec.seed),
-                "--threads",
-                "1",
-                "--eval-episodes",
-                str(eval_episodes),
-                "--output",
-                output,
-            ]
-        ),
-        cwd=workdir,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    command = [sys.executable, os.path.join(ROOT, "messages.py"), actor, "--messages", *ABLATIONS, "--seed",
+               str(spec.seed), "--noise-floor", *map(str, NOISE_FLOOR_SEEDS), "--threads", "1", "--eval-episodes",
+               str(eval_episodes), "--output", output]
+    process = subprocess.Popen(child(command), cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                               text=True)
     if job is not None:
         job.process = process
     _, stderr = process.communicate()
     if process.returncode != 0:
-        raise RuntimeError(f"messages.py {actor} --messages {' '.join(ablations)} failed "
+        raise RuntimeError(f"messages.py {actor} --messages {' '.join(ABLATIONS)} failed "
                            f"({ended(process.returncode)}): {stderr.strip()[-500:]}")
     with open(output) as f:
         evaluation = json.load(f)
-    return {
-        "actor": os.path.basename(actor),
-        "episodes": evaluation["episodes"],
-        **{
-            messages: [scores["return_mean"], scores["return_std"]]
-            for messages, scores in evaluation["evaluations"].items()
-        },
-    }
+    messages = {"actor": os.path.basename(actor), "episodes": evaluation["episodes"],
+                **{name: [scores["return_mean"], scores["return_std"]]
+                   for name, scores in evaluation["evaluations"].items()}}
+    return messages, {"actor": os.path.basename(actor), **evaluation["noise_floor"]}
 
 
 def copy_atomic(source: str, target: str):
@@ -414,17 +393,11 @@ def collect(spec: Spec, workdir: str, results_dir: str, eval_episodes: int = 0, 
     actor = os.path.join(target, "actor.pt")
     if not os.path.exists(actor) or (spec.comm and not os.path.exists(os.path.join(target, "messages.json"))):
         commit_actor(run_dir, target)  # a run without communication's too: the control of the probe
-    if spec.comm and not os.path.exists(os.path.join(target, "messages.json")):
-        with open(os.path.join(target, f"messages.json.tmp.{os.getpid()}"), "w") as f:
-            json.dump(message_scores(spec, actor, workdir, eval_episodes, job=job), f, indent=1)
-        os.replace(os.path.join(target, f"messages.json.tmp.{os.getpid()}"), os.path.join(target, "messages.json"))
-    if spec.comm and not os.path.exists(os.path.join(target, "noise_floor.json")):
-        floor = [message_scores(replace(spec, seed=seed), os.path.join(target, "actor.pt"), workdir, eval_episodes,
-                                ("own",), job)["own"][0] for seed in NOISE_FLOOR_SEEDS]
-        with open(os.path.join(target, f"noise_floor.json.tmp.{os.getpid()}"), "w") as f:
-            json.dump({"actor": "actor.pt", "seeds": list(NOISE_FLOOR_SEEDS), "own": floor}, f, indent=1)
-        os.replace(os.path.join(target, f"noise_floor.json.tmp.{os.getpid()}"),
-                   os.path.join(target, "noise_floor.json"))
+    written = [os.path.join(target, name) for name in ("messages.json", "noise_floor.json")]
+    if spec.comm and not all(os.path.exists(path) for path in written):
+        for path, scores in zip(written, message_scores(spec, actor, workdir, eval_episodes, job)):
+            if not os.path.exists(path):
+                write_json_atomic(path, scores)
 
 
 # what park() copies, the checkpoint first: metrics.csv, written before every checkpoint, then holds every row up to
@@ -633,6 +606,11 @@ class Args:
     the job is requeued to resume from there"""
     slurm_requeues: int = 10
     """time limits a run may reach and be requeued before it is reported failed (preemptions do not count)"""
+    slurm_poll: int = 10
+    """seconds between two looks at the jobs' states (squeue)"""
+    slurm_grace: int = 30
+    """seconds an ended job's result file may take to appear on a shared file system before the job is reported
+    lost"""
     dataset_episodes: int = 0
     """episodes of every rolled-out dataset (0: the scripts' 1000); the run names then end in __episodes<n>"""
 
@@ -683,6 +661,9 @@ def main(args: Args) -> int:
                          f"{args.slurm_time * 60 - args.slurm_signal_delay} s after a job starts, too soon for its run "
                          f"to load its dataset and reach a first checkpoint; give at least "
                          f"{math.ceil((MIN_SLURM_WORK_SECONDS + args.slurm_signal_delay) / 60)} minutes")
+    if args.launcher == "slurm" and (args.slurm_poll < 1 or args.slurm_grace < 0):
+        raise SystemExit(f"--slurm-poll {args.slurm_poll} --slurm-grace {args.slurm_grace}: give a poll of 1 s or "
+                         f"more and a grace of 0 s or more (defaults 10 and 30)")
     specs = specs_of(args)
     try:
         states = {spec: status(spec, args.workdir, args.results_dir, args.iterations) for spec in specs}
@@ -778,8 +759,6 @@ def lost(name: str, job, how: str) -> dict:
 
 SLURM_ACTIVE = ("PENDING", "CONFIGURING", "RUNNING", "COMPLETING", "REQUEUED", "REQUEUE_FED", "REQUEUE_HOLD",
                 "RESIZING", "SUSPENDED", "SIGNALING", "STAGE_OUT", "STOPPED", "SPECIAL_EXIT")
-SLURM_GRACE_SECONDS = 30  # an ended job's result file may take this long to appear on a shared file system
-SLURM_POLL_SECONDS = 10
 MIN_SLURM_WORK_SECONDS = 300  # from a job's start to its first checkpoint: loading the dataset, 1000 iterations
 
 
@@ -842,12 +821,12 @@ def slurm_results(todo: list[Spec], args: Args, queued: dict):
         array = submitted[0].job_id.split("_")[0]
         print(f"submitted {len(submitted)} jobs as array {array} ({', '.join(j.job_id for j in submitted)}); "
               f"their logs: {folder}; `squeue -j {array}` lists them, `scancel {array}` cancels them", flush=True)
-    yield from watch(jobs, queued)
+    yield from watch(jobs, queued, args.slurm_poll, args.slurm_grace)
 
 
-def watch(jobs: dict, queued: dict):
-    """Each job's result as it ends (jobs: job id -> (run name, submitit job)). A job that squeue no longer lists
-    as queued or running, and that left no result, is lost."""
+def watch(jobs: dict, queued: dict, poll_seconds: int, grace_seconds: int):
+    """Each job's result as it ends (jobs: job id -> (run name, submitit job)), squeue asked every poll_seconds. A
+    job that squeue no longer lists as queued or running, and that left no result within grace_seconds, is lost."""
     ended_since = {}
     queued |= {job_id: name for job_id, (name, _) in jobs.items()}
     while jobs:
@@ -861,14 +840,14 @@ def watch(jobs: dict, queued: dict):
                     yield lost(name, job, f"ended with an error: {type(error).__name__}: {error}")
             elif states is not None and states.get(job_id) not in SLURM_ACTIVE:
                 ended_since.setdefault(job_id, time.time())
-                if time.time() - ended_since[job_id] > SLURM_GRACE_SECONDS:
+                if time.time() - ended_since[job_id] > grace_seconds:
                     del jobs[job_id], queued[job_id]
                     state = states.get(job_id) or accounting_state(job_id) or "no longer known to squeue"
                     yield lost(name, job, f"ended without a result ({state}); its log's tail:")
             else:
                 ended_since.pop(job_id, None)
         if jobs:
-            time.sleep(SLURM_POLL_SECONDS)
+            time.sleep(poll_seconds)
 
 
 def write_json_atomic(path: str, value):

@@ -1,7 +1,9 @@
 """Shared fixtures: small untrained behaviour policies and tiny datasets rolled out of them."""
 
+import atexit
 import json
 import os
+import select
 import subprocess
 import sys
 
@@ -87,18 +89,20 @@ def tiny_pp(policy_dir, tmp_path_factory):
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-# Runs a script once per job, each in a forked child of one process that imported torch and the project once
-# (a fresh interpreter spends seconds on imports). A job is [argv, kill_after]: with kill_after = [file, n],
-# the child dies as a SIGKILLed process would (os._exit: nothing flushed, nothing cleaned up) right after its
-# n-th rename onto that file, the last step of every atomic write. Child i writes stdout and stderr to
-# job<i>.out / job<i>.err in the working folder; the runner prints the exit statuses as JSON.
-WARM_RUNNER = """
-import json, os, runpy, sys, traceback
-sys.path.insert(0, sys.argv[1])
+# Runs a script once per job, each in a forked child of one process per test worker that imported torch and the
+# project once (a fresh interpreter spends seconds on imports). A request is one JSON line: the working folder, the
+# environment, and the jobs. A job is [argv, kill_after], or [argv, kill_after, script] to run another script of the
+# project than the call's. With kill_after = [file, n], the child dies as a SIGKILLed process would (os._exit:
+# nothing flushed, nothing cleaned up) right after its n-th rename onto that file, the last step of every atomic
+# write; with [file, n, signal name], it sends itself that signal there instead (as Slurm would, at that moment). Child i writes stdout and stderr to job<i>.out / job<i>.err in the working folder; the server answers each
+# request with the exit statuses as one JSON line.
+WARM_SERVER = """
+import json, os, runpy, signal, sys, traceback
+root = sys.argv[1]
+sys.path.insert(0, root)
 import torch, torch._dynamo, torch.utils.tensorboard, data, envs  # what a run imports, seconds on their own
-script, jobs = sys.argv[2], json.loads(sys.argv[3])
 
-def child(i, argv, kill_after):
+def child(i, argv, kill_after, script):
     for fd, name in ((1, f"job{i}.out"), (2, f"job{i}.err")):
         os.dup2(os.open(name, os.O_WRONLY | os.O_CREAT | os.O_TRUNC), fd)
     if kill_after:
@@ -107,12 +111,14 @@ def child(i, argv, kill_after):
             replace(source, target)
             if os.path.basename(target) == kill_after[0]:
                 seen.append(target)
-                if len(seen) == kill_after[1]:
+                if len(seen) == kill_after[1] and len(kill_after) == 3:
+                    os.kill(os.getpid(), getattr(signal, kill_after[2]))
+                elif len(seen) == kill_after[1]:
                     os._exit(137)
         os.replace = replace_then_die
     sys.argv, code = [script, *argv], 0
     try:
-        runpy.run_path(script, run_name="__main__")
+        runpy.run_path(os.path.join(root, script), run_name="__main__")
     except SystemExit as error:  # as the interpreter reports it: a message goes to stderr with status 1
         code = error.code or 0 if isinstance(error.code, (int, type(None))) else print(error.code, file=sys.stderr) or 1
     except BaseException:
@@ -122,27 +128,38 @@ def child(i, argv, kill_after):
     sys.stderr.flush()
     os._exit(code)
 
-codes = []
-for i, (argv, kill_after) in enumerate(jobs):
-    pid = os.fork()
-    if pid == 0:
-        child(i, argv, kill_after)
-    codes.append(os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]))
-print(json.dumps(codes))
+for line in sys.stdin:
+    request, codes = json.loads(line), []
+    for i, (argv, kill_after, script) in enumerate(request["jobs"]):
+        pid = os.fork()
+        if pid == 0:
+            os.chdir(request["cwd"])
+            os.environ.clear()
+            os.environ.update(request["env"])
+            child(i, argv, kill_after, script)
+        codes.append(os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]))
+    print(json.dumps(codes), flush=True)
 """
+_warm_server = []  # this test worker's server, started on its first use
 
 
 def run_warm(script: str, jobs: list, cwd) -> list[tuple[int, str, str]]:
-    """(exit status, stdout, stderr) of each job of WARM_RUNNER, run one after the other."""
-    result = subprocess.run(
-        [sys.executable, "-c", WARM_RUNNER, ROOT, os.path.join(ROOT, script), json.dumps(jobs)],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert result.returncode == 0, result.stderr
-    codes = json.loads(result.stdout.splitlines()[-1])
+    """(exit status, stdout, stderr) of each job, run one after the other in children of WARM_SERVER."""
+    if not _warm_server or _warm_server[0].poll() is not None:
+        server = subprocess.Popen([sys.executable, "-c", WARM_SERVER, ROOT], stdin=subprocess.PIPE,
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        atexit.register(server.kill)
+        _warm_server[:] = [server]
+    server = _warm_server[0]
+    jobs = [job + [script] * (3 - len(job)) for job in jobs]
+    server.stdin.write(json.dumps({"cwd": str(cwd), "env": dict(os.environ), "jobs": jobs}) + "\n")
+    server.stdin.flush()
+    ready, _, _ = select.select([server.stdout], [], [], 600)
+    answer = server.stdout.readline() if ready else ""
+    if not answer:
+        server.kill()
+        raise AssertionError(f"the warm server gave no answer in 600 s or ended: {server.stderr.read()[-2000:]}")
+    codes = json.loads(answer)
     return [
         (code, open(os.path.join(cwd, f"job{i}.out")).read(), open(os.path.join(cwd, f"job{i}.err")).read())
         for i, code in enumerate(codes)

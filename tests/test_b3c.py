@@ -117,7 +117,7 @@ def test_short_run_saves_and_reloads(tiny_hck1, tmp_path, comm):
     model = str(tmp_path / "runs" / "short" / "model.pt")
     picture = str(tmp_path / "attention.png")
     evaluations = tmp_path / "evaluations.json"
-    ((code, _, err),) = run_warm(
+    (code, _, err), (evaluated_code, evaluated, evaluated_err), (map_code, _, map_err), (_, seed_1, _) = run_warm(
         "b3c_coda.py",
         [
             [
@@ -143,13 +143,7 @@ def test_short_run_saves_and_reloads(tiny_hck1, tmp_path, comm):
                     "1",
                 ],
                 None,
-            ]
-        ],
-        tmp_path,
-    )
-    (evaluated_code, evaluated, evaluated_err), (map_code, _, map_err) = run_warm(
-        "messages.py",
-        [
+            ],
             [
                 [
                     model,
@@ -160,12 +154,16 @@ def test_short_run_saves_and_reloads(tiny_hck1, tmp_path, comm):
                     "others-shuffled",
                     "--output",
                     str(evaluations),
+                    "--noise-floor",
+                    "1",
                     "--threads",
                     "1",
                 ],
                 None,
+                "messages.py",
             ],
-            [[model, "--eval-episodes", "2", "--attention-map", picture, "--threads", "1"], None],
+            [[model, "--eval-episodes", "2", "--attention-map", picture, "--threads", "1"], None, "messages.py"],
+            [[model, "--eval-episodes", "2", "--seed", "1", "--threads", "1"], None, "messages.py"],
         ],
         tmp_path,
     )
@@ -179,6 +177,8 @@ def test_short_run_saves_and_reloads(tiny_hck1, tmp_path, comm):
         written = json.load(open(evaluations))
         assert list(written["evaluations"]) == ["own", "others-shuffled"] and written["episodes"] == 2
         assert written["evaluations"]["own"]["return_mean"] == pytest.approx(trained_return, abs=0.05)
+        (floor,) = written["noise_floor"]["own"]  # the own return on evaluation seed 1's episodes, as --seed 1 gives
+        assert written["noise_floor"]["seeds"] == [1] and f"messages own): return {floor:.1f}" in seed_1
         assert map_code == 0 and open(picture, "rb").read(8) == b"\x89PNG\r\n\x1a\n", map_err
     else:
         assert evaluated_code != 0 and "does not communicate" in evaluated_err and not evaluations.exists()

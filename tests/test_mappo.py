@@ -35,14 +35,9 @@ TRAIN = [
 ]
 
 
-def train(cwd, *args):
-    return subprocess.run(
-        [sys.executable, os.path.join(ROOT, "mappo.py"), *TRAIN, *args],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+def train(cwd, *args) -> subprocess.CompletedProcess:
+    ((code, out, err),) = run_warm("mappo.py", [[TRAIN + list(args), None]], cwd)
+    return subprocess.CompletedProcess(["mappo.py", *TRAIN, *args], code, out, err)
 
 
 def test_short_run_then_resume(tmp_path):

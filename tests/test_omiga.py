@@ -176,7 +176,7 @@ def test_checkpoint_reload_gives_identical_actions(tiny_hck1, tmp_path):
 
 @pytest.mark.parametrize("comm", ["--comm", "--no-comm"])
 def test_short_run_is_finite_and_reloads(tiny_hck1, tmp_path, comm):
-    ((code, _, err),) = run_warm(
+    (code, _, err), (reload_code, reload, _) = run_warm(
         "omiga_coda.py",
         [
             [
@@ -202,13 +202,10 @@ def test_short_run_is_finite_and_reloads(tiny_hck1, tmp_path, comm):
                     "s",
                 ],
                 None,
-            ]
+            ],
+            [[str(tmp_path / "runs" / "s" / "model.pt"), "--eval-episodes", "2", "--threads", "1"], None,
+             "messages.py"],
         ],
-        tmp_path,
-    )
-    ((reload_code, reload, _),) = run_warm(
-        "messages.py",
-        [[[str(tmp_path / "runs" / "s" / "model.pt"), "--eval-episodes", "2", "--threads", "1"], None]],
         tmp_path,
     )
     assert code == 0 and reload_code == 0, err

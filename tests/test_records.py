@@ -167,22 +167,14 @@ def wandb_records(path):
     return records
 
 
-def test_track_writes_a_wandb_run_with_the_config_and_every_row(tiny_pp, tmp_path):
+def test_track_writes_a_wandb_run_with_the_config_and_every_row(tiny_pp, tmp_path, monkeypatch):
     """--track under WANDB_MODE=offline: one W&B run named as the run folder, every argument in its config, and
     every row of metrics.csv in its history at its iteration. (--capture-video too: the final evaluation's mp4.)"""
-    result = subprocess.run(
-        [
-            sys.executable,
-            os.path.join(ROOT, "b3c_coda.py"),
-            *tiny(tiny_pp, "--run-name", "w", "--track", "--capture-video"),
-        ],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=600,
-        env=os.environ | {"WANDB_MODE": "offline", "WANDB_SILENT": "true"},
-    )
-    assert result.returncode == 0, result.stderr
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    tracked = tiny(tiny_pp, "--run-name", "w", "--track", "--capture-video")
+    ((code, _, err),) = run_warm("b3c_coda.py", [[tracked, None]], tmp_path)
+    assert code == 0, err
     run_dir = tmp_path / "runs" / "w"
     assert (run_dir / "videos" / "iteration_40.mp4").stat().st_size > 0  # the 50 frames of the first episode
     (path,) = run_dir.glob("wandb/offline-run-*/run-*.wandb")
@@ -378,14 +370,8 @@ def test_each_bad_argument_is_named_with_what_is_allowed(module, kw, message):
 
 
 def test_bad_arguments_stop_the_script_before_any_work(tmp_path):
-    result = subprocess.run(
-        [sys.executable, os.path.join(ROOT, "b3c_coda.py"), "--task", "hop", "--dataset", "e-m2", "--message-dim", "0"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    code, out, err = result.returncode, result.stdout, result.stderr
+    bad = ["--task", "hop", "--dataset", "e-m2", "--message-dim", "0"]
+    ((code, out, err),) = run_warm("b3c_coda.py", [[bad, None]], tmp_path)
     assert code != 0 and "Traceback" not in err and not (tmp_path / "runs").exists()
     assert err.splitlines() == [
         "error: --message-dim 0: must be at least 1 with communication (or use --no-comm)",
@@ -413,15 +399,11 @@ def test_files_are_data_not_code_and_bad_files_are_named(tiny_pp, tmp_path):
     (tmp_path / "runs" / "broken").mkdir(parents=True)
     (tmp_path / "runs" / "broken" / "checkpoint.pt").write_bytes(b"not a zip")
     model = tmp_path / "runs" / "m" / "model.pt"
-    trained, resumed = run_warm(
+    trained, resumed, other, pickle, own, cut, missed = run_warm(
         "omiga_coda.py",
-        [[tiny(tiny_pp, "--run-name", "m"), None], [tiny(tiny_pp, "--run-name", "broken", "--resume"), None]],
-        tmp_path,
-    )
-    (other,) = run_warm("b3c_coda.py", [[tiny(tiny_pp, "--run-name", "m", "--resume"), None]], tmp_path)
-    pickle, own, cut, missed = run_warm(
-        "messages.py",
-        [[[str(path), "--eval-episodes", "1"], None] for path in (crafted, model, damaged, missing)],
+        [[tiny(tiny_pp, "--run-name", "m"), None], [tiny(tiny_pp, "--run-name", "broken", "--resume"), None],
+         [tiny(tiny_pp, "--run-name", "m", "--resume"), None, "b3c_coda.py"]]
+        + [[[str(path), "--eval-episodes", "1"], None, "messages.py"] for path in (crafted, model, damaged, missing)],
         tmp_path,
     )
     assert pickle[0] != 0 and not victim.exists()  # refused without running what it holds
@@ -581,23 +563,22 @@ def test_a_dataset_path_with_a_slash_names_the_run_and_a_refused_dataset_leaves_
 def test_sigusr2_stops_a_run_after_its_next_checkpoint_and_resume_gives_the_uninterrupted_record(tiny_pp, tmp_path):
     """What Slurm sends ahead of a time limit or a preemption: the run ends right after its next checkpoint with
     exit status record.STOPPED, and --resume continues it to the record of a run never stopped."""
-    args = ["--task", "pp-0.5", "--dataset", tiny_pp, "--iterations", "600", "--log-every", "10", "--eval-every",
-            "300", "--eval-episodes", "1", "--hidden", "32", "--threads", "1"]
-    script = [sys.executable, os.path.join(ROOT, "b3c_coda.py"), *args]
-    straight = subprocess.run([*script, "--run-name", "straight"], cwd=tmp_path, capture_output=True, text=True)
-    assert straight.returncode == 0, straight.stderr
-    stopped = subprocess.Popen([*script, "--run-name", "stopped"], cwd=tmp_path, stdout=subprocess.PIPE, text=True)
-    metrics = tmp_path / "runs" / "stopped" / "metrics.csv"
-    deadline = time.time() + 120
-    while not metrics.exists():  # its first row: training has begun
-        assert time.time() < deadline and stopped.poll() is None
-        time.sleep(0.05)
-    stopped.send_signal(signal.SIGUSR2)
-    out, _ = stopped.communicate(timeout=120)
-    assert stopped.returncode == record.STOPPED, out
+    args = ["--task", "pp-0.5", "--dataset", tiny_pp, "--iterations", "200", "--log-every", "10", "--eval-every",
+            "100", "--eval-episodes", "1", "--hidden", "32", "--threads", "1"]
+    (straight, _, straight_err), (stopped, out, err) = run_warm(
+        "b3c_coda.py",
+        [
+            [args + ["--run-name", "straight"], None],
+            [args + ["--run-name", "stopped"], ["metrics.csv", 1, "SIGUSR2"]],  # once training has begun
+        ],
+        tmp_path,
+    )
+    assert straight == 0, straight_err
+    assert stopped == record.STOPPED, out + err
     at = torch.load(tmp_path / "runs" / "stopped" / "checkpoint.pt", weights_only=True)["iteration"]
-    assert 0 < at < 600 and f"stopped by SIGUSR2 at iteration {at:,}, after its checkpoint" in out
-    resumed = subprocess.run([*script, "--run-name", "stopped", "--resume"], cwd=tmp_path, capture_output=True,
-                             text=True)
-    assert resumed.returncode == 0, resumed.stderr
+    assert 0 < at < 200 and f"stopped by SIGUSR2 at iteration {at:,}, after its checkpoint" in out
+    ((resumed, _, resumed_err),) = run_warm("b3c_coda.py", [[args + ["--run-name", "stopped", "--resume"], None]],
+                                            tmp_path)
+    assert resumed == 0, resumed_err
+    metrics = tmp_path / "runs" / "stopped" / "metrics.csv"
     assert losses_and_evaluations(metrics) == losses_and_evaluations(tmp_path / "runs" / "straight" / "metrics.csv")

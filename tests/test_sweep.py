@@ -10,8 +10,16 @@ import pytest
 import torch
 
 import sweep
+from conftest import run_warm
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def train(spec: sweep.Spec, iterations: int, eval_every: int, cwd):
+    """The run's training command as the sweep gives it, in a warm child (conftest.run_warm)."""
+    _, script, *argv = spec.command(iterations, eval_every, eval_episodes=2)
+    ((code, _, err),) = run_warm(os.path.basename(script), [[argv, None]], cwd)
+    assert code == 0, err
 
 
 def test_every_suite_compares_like_with_like():
@@ -113,7 +121,7 @@ def sweep_args(tmp_path, dataset, task="hc-k1", **kw):
 def test_local_sweep_collects_skips_and_resumes(tiny_pp, tmp_path, capsys):
     # an unfinished run with a checkpoint at 20 iterations: the sweep resumes it
     spec = sweep.Spec("b3c", False, "pp-0.5", tiny_pp, 0)
-    subprocess.run(spec.command(20, 20, eval_episodes=2), cwd=tmp_path, check=True, capture_output=True)
+    train(spec, 20, 20, tmp_path)
     assert sweep.main(sweep_args(tmp_path, tiny_pp, task="pp-0.5")) == 0
     out = capsys.readouterr().out
     assert "0/2 runs done" in out and "b3c_coda__pp-0.5__pp-tiny.npz__0: score" in out and "[2/2" in out
@@ -221,7 +229,7 @@ def test_a_parked_run_resumes_on_a_fresh_workdir(tiny_pp, tmp_path, capsys):
     spec = sweep.Spec("b3c", False, "pp-0.5", tiny_pp, 0)
     first, second, results_dir = tmp_path / "first", tmp_path / "second", tmp_path / "results"
     first.mkdir()
-    subprocess.run(spec.command(20, 20, eval_episodes=2), cwd=first, check=True, capture_output=True)
+    train(spec, 20, 20, first)
     grid = dict(
         algorithms=("b3c",),
         tasks=("pp-0.5",),
@@ -242,7 +250,7 @@ def test_a_parked_run_resumes_on_a_fresh_workdir(tiny_pp, tmp_path, capsys):
     assert not (results_dir / spec.name / "in_progress").exists()
     straight = tmp_path / "straight"
     straight.mkdir()
-    subprocess.run(spec.command(40, 20, eval_episodes=2), cwd=straight, check=True, capture_output=True)
+    train(spec, 40, 20, straight)
 
     def strip(path):
         return [row.split(",")[:1] + row.split(",")[2:-1] for row in path.read_text().splitlines()]
