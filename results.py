@@ -1369,25 +1369,22 @@ def algorithm_results(table: dict, family: str, curves: str) -> str:
 
 
 def readme_table(table: dict, improvement: dict) -> str:
-    """The README's results: every case run at the protocol's settings with both variants, beside the paper."""
+    """The README's results: every case run at the protocol's settings with both variants of an algorithm, each
+    score beside the paper's."""
     lines = [
-        "| algorithm | task-dataset | without comm | with comm (CODA) | paper: without / with |",
+        "| task-dataset | B3C | B3C+CODA | OMIGA | OMIGA+CODA |",
         "|---|---|---|---|---|",
     ]
-    for family in ("b3c", "omiga"):
-        for (task, dataset), columns in protocol_rows(table).items():
-            base, coda = columns.get(family), columns.get(f"{family}_coda")
-            if base and coda:
-                paper = PAPER_TABLE_1.get((task, dataset))
-                cited = (
-                    f"{paper[COLUMNS.index(family)][0]:.1f} / {paper[COLUMNS.index(family + '_coda')][0]:.1f}"
-                    if paper
-                    else "-"
-                )
-                lines.append(
-                    f"| {LABELS[family]} | {task} {dataset} | {fmt([r.score for r in base])} | "
-                    f"{fmt([r.score for r in coda])} | {cited} |"
-                )
+    for (task, dataset), columns in protocol_rows(table).items():
+        paper = PAPER_TABLE_1.get((task, dataset))
+        cells = []
+        for family in ("b3c", "omiga"):
+            both = columns.get(family) and columns.get(f"{family}_coda")
+            for column in (family, f"{family}_coda"):
+                ours = fmt([r.score for r in columns[column]]) if both else "-"
+                cells.append(f"{ours} / {paper[COLUMNS.index(column)][0]:.1f}" if paper else ours)
+        if any(cell.split(" / ")[0] != "-" for cell in cells):
+            lines.append(f"| {task} {dataset} | " + " | ".join(cells) + " |")
     e = improvement.get(("partial", "b3c"))
     if e:
         lines += [

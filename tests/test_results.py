@@ -162,8 +162,8 @@ def test_report_tables_and_aggregates(study):
         "reproduced (a clear gain) |" in claims
     )
     assert (
-        f"| B3C | hc-k1 e-m2 | {(3300 + 1) / 3:.1f} +- 0.3 (3) | {mean:.1f} +- {std:.1f} (3) | 1102.8 / 3320.6 |"
-        in readme
+        f"| hc-k1 e-m2 | {(3300 + 1) / 3:.1f} +- 0.3 (3) / 1102.8 | {mean:.1f} +- {std:.1f} (3) / 3320.6 | - / 1088.2 "
+        "| - / 1212.1 |" in readme  # each score beside the paper's; OMIGA not run with both variants
     )
     assert "is ahead in 6 of the 6 same-seed pairs" in readme
     for figure in (
