@@ -41,7 +41,7 @@ def sweep_command(workdir, dataset, seeds=("0",), variants=("comm", "no-comm")):
     return [sys.executable, os.path.join(ROOT, "sweep.py"), "--tasks", "pp-0.5", "--datasets", dataset,
             "--variants", *variants, "--seeds", *seeds, "--iterations", str(ITERATIONS), "--eval-every",
             str(EVAL_EVERY), "--eval-episodes", "2", "--launcher", "slurm", "--slurm-time", "10",
-            "--slurm-poll", "1", "--slurm-grace", "5",  # a local file system: no delay to wait out
+            "--slurm-poll", "1", "--slurm-grace", "10",  # a local file system: results appear at once
             "--workdir", str(workdir), "--results-dir", str(workdir / "results")]
 
 
