@@ -6,6 +6,7 @@ import os
 import select
 import subprocess
 import sys
+import tempfile
 
 import h5py
 import numpy as np
@@ -91,31 +92,32 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 # Runs a script once per job, each in a forked child of one process per test worker that imported torch and the
 # project once (a fresh interpreter spends seconds on imports). A request is one JSON line: the working folder, the
-# environment, and the jobs. A job is [argv, kill_after], or [argv, kill_after, script] to run another script of the
-# project than the call's. With kill_after = [file, n], the child dies as a SIGKILLed process would (os._exit:
-# nothing flushed, nothing cleaned up) right after its n-th rename onto that file, the last step of every atomic
-# write; with [file, n, signal name], it sends itself that signal there instead (as Slurm would, at that moment). Child i writes stdout and stderr to job<i>.out / job<i>.err in the working folder; the server answers each
-# request with the exit statuses as one JSON line.
+# environment, and the jobs. A job is [argv, at_write], or [argv, at_write, script] to run another script of the
+# project than the call's. With at_write = [file, n], the child dies as a SIGKILLed process would (os._exit: nothing
+# flushed, nothing cleaned up) right after its n-th rename onto that file, the last step of every atomic write; with
+# [file, n, signal name], it sends itself that signal there instead (as Slurm would, at that moment). Child i writes
+# stdout and stderr to job<i>.out / job<i>.err in the working folder; the server answers each request with the exit
+# statuses as one JSON line.
 WARM_SERVER = """
 import json, os, runpy, signal, sys, traceback
 root = sys.argv[1]
 sys.path.insert(0, root)
 import torch, torch._dynamo, torch.utils.tensorboard, data, envs  # what a run imports, seconds on their own
 
-def child(i, argv, kill_after, script):
+def child(i, argv, at_write, script):
     for fd, name in ((1, f"job{i}.out"), (2, f"job{i}.err")):
         os.dup2(os.open(name, os.O_WRONLY | os.O_CREAT | os.O_TRUNC), fd)
-    if kill_after:
+    if at_write:
         replace, seen = os.replace, []
-        def replace_then_die(source, target):
+        def replace_then_act(source, target):
             replace(source, target)
-            if os.path.basename(target) == kill_after[0]:
+            if os.path.basename(target) == at_write[0]:
                 seen.append(target)
-                if len(seen) == kill_after[1] and len(kill_after) == 3:
-                    os.kill(os.getpid(), getattr(signal, kill_after[2]))
-                elif len(seen) == kill_after[1]:
+                if len(seen) == at_write[1] and len(at_write) == 3:
+                    os.kill(os.getpid(), getattr(signal, at_write[2]))
+                elif len(seen) == at_write[1]:
                     os._exit(137)
-        os.replace = replace_then_die
+        os.replace = replace_then_act
     sys.argv, code = [script, *argv], 0
     try:
         runpy.run_path(os.path.join(root, script), run_name="__main__")
@@ -130,27 +132,28 @@ def child(i, argv, kill_after, script):
 
 for line in sys.stdin:
     request, codes = json.loads(line), []
-    for i, (argv, kill_after, script) in enumerate(request["jobs"]):
+    for i, (argv, at_write, script) in enumerate(request["jobs"]):
         pid = os.fork()
         if pid == 0:
             os.chdir(request["cwd"])
             os.environ.clear()
             os.environ.update(request["env"])
-            child(i, argv, kill_after, script)
+            child(i, argv, at_write, script)
         codes.append(os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]))
     print(json.dumps(codes), flush=True)
 """
-_warm_server = []  # this test worker's server, started on its first use
+_warm_server = []  # this test worker's server and the file of its stderr, started on first use
 
 
 def run_warm(script: str, jobs: list, cwd) -> list[tuple[int, str, str]]:
     """(exit status, stdout, stderr) of each job, run one after the other in children of WARM_SERVER."""
     if not _warm_server or _warm_server[0].poll() is not None:
+        errors = tempfile.TemporaryFile("w+")
         server = subprocess.Popen([sys.executable, "-c", WARM_SERVER, ROOT], stdin=subprocess.PIPE,
-                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                  stdout=subprocess.PIPE, stderr=errors, text=True)
         atexit.register(server.kill)
-        _warm_server[:] = [server]
-    server = _warm_server[0]
+        _warm_server[:] = [server, errors]
+    server, errors = _warm_server
     jobs = [job + [script] * (3 - len(job)) for job in jobs]
     server.stdin.write(json.dumps({"cwd": str(cwd), "env": dict(os.environ), "jobs": jobs}) + "\n")
     server.stdin.flush()
@@ -158,7 +161,8 @@ def run_warm(script: str, jobs: list, cwd) -> list[tuple[int, str, str]]:
     answer = server.stdout.readline() if ready else ""
     if not answer:
         server.kill()
-        raise AssertionError(f"the warm server gave no answer in 600 s or ended: {server.stderr.read()[-2000:]}")
+        errors.seek(0)
+        raise AssertionError(f"the warm server gave no answer in 600 s or ended: {errors.read()[-2000:]}")
     codes = json.loads(answer)
     return [
         (code, open(os.path.join(cwd, f"job{i}.out")).read(), open(os.path.join(cwd, f"job{i}.err")).read())
