@@ -1376,15 +1376,15 @@ def readme_table(table: dict, improvement: dict) -> str:
         "|---|---|---|---|---|",
     ]
     for (task, dataset), columns in protocol_rows(table).items():
+        paired = [family for family in ("b3c", "omiga") if columns.get(family) and columns.get(f"{family}_coda")]
+        if not paired:
+            continue
         paper = PAPER_TABLE_1.get((task, dataset))
         cells = []
-        for family in ("b3c", "omiga"):
-            both = columns.get(family) and columns.get(f"{family}_coda")
-            for column in (family, f"{family}_coda"):
-                ours = fmt([r.score for r in columns[column]]) if both else "-"
-                cells.append(f"{ours} / {paper[COLUMNS.index(column)][0]:.1f}" if paper else ours)
-        if any(cell.split(" / ")[0] != "-" for cell in cells):
-            lines.append(f"| {task} {dataset} | " + " | ".join(cells) + " |")
+        for column in ("b3c", "b3c_coda", "omiga", "omiga_coda"):
+            ours = fmt([r.score for r in columns[column]]) if column.removesuffix("_coda") in paired else "-"
+            cells.append(f"{ours} / {paper[COLUMNS.index(column)][0]:.1f}" if paper else ours)
+        lines.append(f"| {task} {dataset} | " + " | ".join(cells) + " |")
     e = improvement.get(("partial", "b3c"))
     if e:
         lines += [

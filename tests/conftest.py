@@ -113,10 +113,11 @@ def child(i, argv, at_write, script):
             replace(source, target)
             if os.path.basename(target) == at_write[0]:
                 seen.append(target)
-                if len(seen) == at_write[1] and len(at_write) == 3:
-                    os.kill(os.getpid(), getattr(signal, at_write[2]))
-                elif len(seen) == at_write[1]:
-                    os._exit(137)
+                if len(seen) == at_write[1]:
+                    if len(at_write) == 3:
+                        os.kill(os.getpid(), getattr(signal, at_write[2]))
+                    else:
+                        os._exit(137)
         os.replace = replace_then_act
     sys.argv, code = [script, *argv], 0
     try:
