@@ -73,7 +73,7 @@ def load_actor(path: str, device: torch.device):
     module = importlib.import_module(os.path.splitext(saved["script"])[0])
     trained = saved["args"]
     actor = module.Actor(saved["n_agents"], saved["obs_dim"], saved["act_dim"], trained["hidden"], trained["comm"],
-                         trained["message_dim"], trained["heads"])
+                         trained["message_dim"], trained["heads"], trained.get("self_only", False))
     actor.load_state_dict(saved["actor"])  # a float16 actor (committed before float32 ones) is cast to float32
     return module, actor.to(device).eval(), saved
 
@@ -81,7 +81,8 @@ def load_actor(path: str, device: torch.device):
 def attend(comm, c: torch.Tensor, heard: torch.Tensor, self_only: bool = False):
     """Eq. 5 written out, with who hears what as an input: agent i's query c^i attends over the messages it hears,
     heard[:, i] (E, N receivers, N senders, d_k; its own on the diagonal), then the residual connection and layer
-    norm. With heard[:, i, j] = c^j this is the communication module's output; self_only masks every sender but i.
+    norm. With heard[:, i, j] = c^j this is the communication module's output; self_only (or a control trained
+    with --self-only) masks every sender but i.
     Returns that output (E, N, d_k) and the attention weights (E, N receivers, N senders), averaged over heads."""
     E, N, d_k = c.shape
     heads, width = comm.heads, d_k // comm.heads
@@ -89,7 +90,7 @@ def attend(comm, c: torch.Tensor, heard: torch.Tensor, self_only: bool = False):
     q = (c @ W_q.T).view(E, N, heads, width)
     k, v = ((heard @ W.T).view(E, N, N, heads, width) for W in (W_k, W_v))
     scores = torch.einsum("eihd,eijhd->eihj", q, k) / math.sqrt(width)  # (E, N, heads, N senders)
-    if self_only:
+    if self_only or comm.self_only:
         scores = scores.masked_fill(~torch.eye(N, dtype=torch.bool, device=c.device)[None, :, None], float("-inf"))
     weights = scores.softmax(-1)
     attended = torch.einsum("eihj,eijhd->eihd", weights, v).reshape(E, N, d_k)

@@ -70,6 +70,9 @@ class Args:
     """quality (e, m, mr, m1, m2), mixture (me, e-m1, e-m2, m1-m2, e-m), a .npz / .hdf5 file or a <name>.vlt/<uid>"""
     comm: bool = True
     """learn communication (CODA); --no-comm trains plain OMIGA"""
+    self_only: bool = False
+    """the control of CODA: the same actor, but each agent's attention reads only its own message (Eq. 5 masked to
+    the diagonal), so nothing of the other agents reaches it; runs are named omiga_coda_self__..."""
     seed: int = 0
     """seed of the network initialisation, the batch sampling and the evaluation environments"""
     eval_every: int = 50_000
@@ -93,7 +96,8 @@ class Args:
     torch_deterministic: bool = True
     """sets torch.backends.cudnn.deterministic (as CleanRL); the CPU path is deterministic either way"""
     run_name: str = ""
-    """folder under runs/ (default omiga_coda__<task>__<dataset>__<seed>, omiga__... with --no-comm)"""
+    """folder under runs/ (default omiga_coda__<task>__<dataset>__<seed>; omiga__... with --no-comm, omiga_coda_self__...
+    with --self-only)"""
     resume: bool = False
     """continue training from runs/<run>/checkpoint.pt"""
     save_model: bool = True
@@ -114,19 +118,23 @@ class Communication(nn.Module):
     """CODA's communication policy: messages c^i = f_c(e^i), self-attention over the N agents' messages
     (Eq. 5), then a residual connection and layer norm. Agents are a tensor dimension."""
 
-    def __init__(self, encoding_dim: int, message_dim: int, heads: int):
+    def __init__(self, encoding_dim: int, message_dim: int, heads: int, self_only: bool = False):
         super().__init__()
         self.message = nn.Linear(encoding_dim, message_dim)  # f_c
         self.query_key_value = nn.Linear(message_dim, 3 * message_dim, bias=False)  # W_q, W_k, W_v side by side
         self.norm = nn.LayerNorm(message_dim)
         self.heads = heads
+        self.self_only = self_only  # the control (--self-only): agent i attends only to its own message c^i
 
     def forward(self, encoding: torch.Tensor) -> torch.Tensor:  # (B, N, encoding_dim) -> (B, N, d_k)
         c = self.message(encoding)  # (B, N, d_k) every agent's message
         B, N, d_k = c.shape
         q_k_v = self.query_key_value(c).view(B, N, 3, self.heads, d_k // self.heads)
         q, k, v = q_k_v.permute(2, 0, 3, 1, 4)  # each (B, heads, N, d_k / heads)
-        attended = F.scaled_dot_product_attention(q, k, v)  # Eq. 5: softmax(Q K^T / sqrt(d_k)) V, over all N agents
+        # the control's mask keeps only the diagonal: nothing of another agent reaches agent i (its weight on c^i is 1)
+        only_own = torch.eye(N, dtype=torch.bool, device=c.device) if self.self_only else None
+        attended = F.scaled_dot_product_attention(q, k, v, attn_mask=only_own)  # Eq. 5, each head scaled by
+        # sqrt(d_k / heads): softmax(Q K^T / sqrt(d_k)) V with one head
         return self.norm(c + attended.transpose(1, 2).reshape(B, N, d_k))  # residual connection and layer norm
 
 
@@ -134,11 +142,11 @@ class Actor(nn.Module):
     """Shared tanh-Gaussian policy. Agent i encodes (o^i, one_hot(i)) to e^i; the policy head acts on e^i,
     and with communication on e^i and the attention output over all agents' messages."""
 
-    def __init__(self, n_agents, obs_dim, act_dim, hidden, comm: bool, message_dim=8, heads=1):
+    def __init__(self, n_agents, obs_dim, act_dim, hidden, comm: bool, message_dim=8, heads=1, self_only=False):
         super().__init__()
         self.register_buffer("agent_ids", torch.eye(n_agents))
         self.encoder = nn.Sequential(nn.Linear(obs_dim + n_agents, hidden), nn.ReLU())  # f
-        self.comm = Communication(hidden, message_dim, heads) if comm else None
+        self.comm = Communication(hidden, message_dim, heads, self_only) if comm else None
         self.policy_layer = nn.Linear(hidden + (message_dim if comm else 0), hidden)  # on [e^i, attention output]
         self.mean_log_std = nn.Linear(hidden, 2 * act_dim)  # the mean and log-std heads side by side
 
@@ -234,7 +242,8 @@ class OMIGA:
 
     def __init__(self, args: Args, n_agents, obs_dim, act_dim, state_dim, device):
         self.args, self.device = args, device
-        self.actor = Actor(n_agents, obs_dim, act_dim, args.hidden, args.comm, args.message_dim, args.heads).to(device)
+        self.actor = Actor(n_agents, obs_dim, act_dim, args.hidden, args.comm, args.message_dim, args.heads,
+                           args.self_only).to(device)
         self.values = AgentValues(n_agents, obs_dim, act_dim, args.hidden).to(device)
         self.mixer = Mixer(n_agents, state_dim, args.mixer_hidden).to(device)
         self.target_values = AgentValues(n_agents, obs_dim, act_dim, args.hidden).to(device)

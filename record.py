@@ -68,6 +68,8 @@ def check_arguments(args, problems: list[str]):
         problems.append(f"--message-dim {args.message_dim}: must be at least 1 with communication (or use --no-comm)")
     if args.comm and (args.heads < 1 or args.message_dim % args.heads):
         problems.append(f"--heads {args.heads}: must be at least 1 and divide --message-dim {args.message_dim}")
+    if args.self_only and not args.comm:
+        problems.append("--self-only --no-comm: the control is the CODA actor with its attention masked; drop --no-comm")
     try:
         data.check(args.task, args.dataset)  # the task is known and every behaviour policy the dataset needs exists
     except ValueError as error:
@@ -96,9 +98,11 @@ def evaluation_episodes(requested: int, task: str) -> int:
 
 
 def default_run_name(prefix: str, args) -> str:
-    """<prefix>_coda__<task>__<dataset>__<seed>, <prefix>__... with --no-comm."""
+    """<prefix>_coda__<task>__<dataset>__<seed>; <prefix>__... with --no-comm, <prefix>_coda_self__... with
+    --self-only."""
     dataset = os.path.basename(os.path.normpath(args.dataset))
-    return f"{prefix}{'_coda' if args.comm else ''}__{args.task}__{dataset}__{args.seed}"
+    variant = ("_coda" if args.comm else "") + ("_self" if args.self_only else "")
+    return f"{prefix}{variant}__{args.task}__{dataset}__{args.seed}"
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -50,10 +50,11 @@ class Spec:
     eval_every: int | None = None
     rerun: bool = False  # the same setting and seed as a committed run, recorded apart (results/reruns/)
     dataset_episodes: int | None = None  # None: the scripts' 1000 episodes per rolled-out dataset
+    self_only: bool = False  # the control (--self-only): the CODA actor, each agent attending only to itself
 
     @property
     def name(self) -> str:
-        variant = f"{self.algorithm}{'_coda' if self.comm else ''}"
+        variant = f"{self.algorithm}{'_coda' if self.comm else ''}{'_self' if self.self_only else ''}"
         name = f"{variant}__{self.task}__{os.path.basename(self.dataset)}__{self.seed}"
         if self.alpha is not None:
             name += f"__alpha{self.alpha}"
@@ -100,6 +101,8 @@ class Spec:
             args += ["--obs-convention", self.obs_convention]
         if self.dataset_episodes is not None:
             args += ["--dataset-episodes", str(self.dataset_episodes)]
+        if self.self_only:
+            args += ["--self-only"]
         if self.task.startswith("pp-"):  # the paper's convention on predator-prey (RESULTS.md, Protocol)
             args += ["--time-limits-terminal"]
         return args + (["--eval-episodes", str(eval_episodes)] if eval_episodes else [])
@@ -186,6 +189,9 @@ PREDATOR_PREY_CASES = [case for case in PAPER_TABLE_1 if case[0].startswith("pp-
 PARTIAL_CASES = [case for case in PAPER_TABLE_1 if case not in FULL_CASES + PREDATOR_PREY_CASES]
 # the partially observable MuJoCo cases that tiers 1-3 do not run, where B3C has seed 0 only (b3c-partial)
 B3C_PARTIAL_CASES = [case for case in PARTIAL_CASES if case not in PARTIAL_CASES_RUN]
+# the block of cases with three seeds of both variants behind the partial-observability claim of B3C (RESULTS.md)
+CONTROL_CASES = [("hc-k1", "e"), ("hc-k1", "e-m1"), ("hc-k1", "e-m2"), ("hc-k0", "m1-m2"), ("sw-k0", "e-m2"),
+                 ("pp-0.5", "e-m")]
 # the fully observable cases but tier 2's hop mr, which has its three seeds
 OMIGA_FULL_CASES = [case for case in FULL_CASES if case != ("hop", "mr")]
 SUITES = (
@@ -203,6 +209,10 @@ SUITES = (
     "omiga-partial",
     "b3c-full",
     "predator-prey",
+    "b3c-control",
+    "control-1e6",
+    "b3c-full-control",
+    "b3c-own-alpha",
 )
 
 
@@ -251,6 +261,17 @@ def suite(name: str) -> list[Spec]:
                 replace(spec, rerun=True) for spec in committed if spec.comm and spec.seed == 0 and spec.alpha is None
             )
         )
+    if name == "b3c-control":  # the control of the partial-observability claim: CODA's actor attending only to itself
+        control = [Spec("b3c", True, t, d, s, self_only=True) for s in seeds for t, d in CONTROL_CASES]
+        # the committed seed-0 pairs saw rollouts of another CPU: both variants again, on the control's rollout
+        partners = [replace(spec, rerun=True) for spec in grid(["b3c"], CONTROL_CASES, (0,))]
+        return control[: len(CONTROL_CASES)] + partners + control[len(CONTROL_CASES) :]
+    if name == "control-1e6":  # the control at the paper's protocol on the headline case, beside headline-1e6
+        return [Spec("b3c", True, "hc-k1", "e-m2", 0, iterations=1_000_000, eval_every=50_000, self_only=True)]
+    if name == "b3c-full-control":  # the control on fully observable hc mr, where B3C falls and B3C+CODA does not
+        return [Spec("b3c", True, "hc", "mr", s, self_only=True) for s in (0, 1)]
+    if name == "b3c-own-alpha":  # B3C on hc mr at alpha 1, the official B3C code's value (Table 2's is 16)
+        return [Spec("b3c", False, "hc", "mr", s, alpha=1.0) for s in (0, 1)]
     raise ValueError(f"unknown suite {name!r}: {', '.join(SUITES)}")
 
 

@@ -24,7 +24,9 @@ def train(spec: sweep.Spec, iterations: int, eval_every: int, cwd):
 
 def test_every_suite_compares_like_with_like():
     """Every run name is unique, and every case of every suite runs both variants on the same seeds."""
-    for name in set(sweep.SUITES) - {"reruns"}:  # a rerun pairs with the committed runs (the next test)
+    # a rerun pairs with the committed runs (the next test); a control or a one-variant study, with committed runs
+    with_committed = {"reruns", "b3c-control", "control-1e6", "b3c-full-control", "b3c-own-alpha"}
+    for name in set(sweep.SUITES) - with_committed:
         specs = sweep.suite(name)
         assert len({s.name for s in specs}) == len(specs), name
         variants = {}
@@ -39,6 +41,12 @@ def test_every_suite_compares_like_with_like():
     assert "b3c__hc-k1__m2__0__alpha8.0" in names and "b3c__hc-k1__m2__0" in names  # Table 2's alpha: no suffix
     pp = next(s for s in sweep.suite("tier2") if s.task == "pp-0.5")
     assert "--time-limits-terminal" in pp.command(100, 10)  # the paper's convention on predator-prey
+    control = sweep.suite("b3c-control")
+    assert {(s.task, s.dataset) for s in control} == set(sweep.CONTROL_CASES)
+    assert {s.seed for s in control if s.self_only} == {0, 1, 2} and all(s.comm for s in control if s.self_only)
+    assert control[0].name == "b3c_coda_self__hc-k1__e__0" and "--self-only" in control[0].command(100, 10)
+    assert {s.name for s in control if s.rerun} == {f"{v}__{t}__{d}__0__rerun" for v in ("b3c", "b3c_coda")
+                                                    for t, d in sweep.CONTROL_CASES}  # seed 0: a same-rollout triple
     with pytest.raises(ValueError, match="unknown suite 'tier9'"):
         sweep.suite("tier9")
     import b3c_coda
