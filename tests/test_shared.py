@@ -3,6 +3,7 @@ for its run name), a diverging run stops with one message, and published OMIGA f
 stopped
 anywhere and resumed gives the same record as one that was never stopped.)"""
 
+import csv
 import inspect
 import json
 import os
@@ -15,6 +16,7 @@ from conftest import run_warm, write_omiga
 
 import b3c_coda
 import data
+import messages
 import omiga_coda
 import record
 
@@ -178,3 +180,59 @@ def test_evaluation_records_the_first_episode_only():
     frames = []
     b3c_coda.evaluate(actor, "pp-0.5", 3, 0, torch.device("cpu"), frames=frames)
     assert len(frames) == 50
+
+
+GOLDEN = os.path.join(os.path.dirname(os.path.abspath(__file__)), "golden")
+
+
+@pytest.mark.parametrize("script", ["b3c_coda.py", "omiga_coda.py"])
+@pytest.mark.parametrize("comm", ["--comm", "--no-comm"])
+def test_default_runs_are_unchanged_by_the_control(script, comm, tmp_path):
+    """A default run's metrics.csv (the time columns left out) equals the one the code wrote before --self-only
+    existed (tests/golden/, written at commit 70316de on a random predator-prey dataset): byte for byte on the
+    CPU that wrote it, to float32 rounding on another CPU, whose kernels may round otherwise."""
+    dataset = str(tmp_path / "pp-random.npz")
+    data.save(data.random_dataset("pp-0.5", 20, 50, seed=0), dataset)
+    argv = ["--task", "pp-0.5", "--dataset", dataset, comm, "--iterations", "30", "--log-every", "10",
+            "--eval-every", "30", "--eval-episodes", "4", "--threads", "1", "--run-name", "default"]
+    ((code, _, err),) = run_warm(script, [[argv, None]], tmp_path)
+    assert code == 0, err
+    with open(tmp_path / "runs" / "default" / "metrics.csv") as f:
+        rows = [{k: v for k, v in row.items() if k not in ("seconds", "iterations_per_second")}
+                for row in csv.DictReader(f)]
+    with open(os.path.join(GOLDEN, f"{script.removesuffix('.py')}_{comm.removeprefix('--')}.csv")) as f:
+        before = list(csv.DictReader(f))
+    with open(os.path.join(GOLDEN, "machine.json")) as f:
+        golden_machine = json.load(f)
+    here = record.machine_and_code()
+    if (here["cpu"], here["vector_extensions"]) == (golden_machine["cpu"], golden_machine["vector_extensions"]):
+        assert rows == before
+    else:
+        assert [row.keys() for row in rows] == [row.keys() for row in before]
+        for row, old in zip(rows, before):
+            for key in row:
+                assert (row[key] == old[key] == "") or float(row[key]) == pytest.approx(float(old[key]), rel=1e-4), key
+
+
+@pytest.mark.parametrize("module", [b3c_coda, omiga_coda], ids=["b3c", "omiga"])
+def test_the_control_hears_no_other_agent(module):
+    """--self-only: agent 2's action does not move when the other agents' observations do (with CODA it does),
+    messages.attend (Eq. 5 written out, what the ablations use) gives the control's output, and its runs are named
+    apart. The control without the CODA actor is refused."""
+    torch.manual_seed(0)
+    obs = torch.randn(5, 4, 3)
+    moved = obs.clone()
+    moved[:, [0, 1, 3]] += torch.randn(5, 3, 3)
+    for self_only in (False, True):
+        actor = module.Actor(4, 3, 2, 32, comm=True, self_only=self_only)
+        change = (actor.act(obs)[:, 2] - actor.act(moved)[:, 2]).abs().max().item()
+        assert (change == 0) == self_only, change
+        e = actor.encoder(torch.cat([obs, actor.agent_ids.expand(5, -1, -1)], -1))
+        written_out, weights = messages.attend(actor.comm, *messages.own_messages(actor.comm, e))
+        torch.testing.assert_close(written_out, actor.comm(e))
+        assert torch.equal(weights == 1, torch.eye(4, dtype=torch.bool).expand(5, -1, -1)) == self_only
+    prefix = module.SCRIPT.removesuffix("_coda.py")
+    args = module.Args(task="hc-k1", dataset="e-m2", self_only=True, seed=2)
+    assert record.default_run_name(prefix, args) == f"{prefix}_coda_self__hc-k1__e-m2__2"
+    with pytest.raises(SystemExit, match="--self-only --no-comm"):
+        record.check_arguments(module.Args(task="hc-k1", dataset="e-m2", self_only=True, comm=False), [])
