@@ -16,6 +16,7 @@ The run's record (runs/<run>/: metrics, checkpoints, TensorBoard, W&B) is record
 carry (ablations, attention maps, probes) is messages.py's.
 """
 
+import os
 from dataclasses import dataclass
 from typing import Literal
 
@@ -29,7 +30,7 @@ import data
 import envs
 import record
 
-SCRIPT = "b3c_coda.py"
+SCRIPT = os.path.basename(__file__)  # a copy under another name records, resumes and is analysed as itself
 
 
 @dataclass
@@ -192,6 +193,7 @@ class Critic(nn.Module):
         self.register_buffer("agent_ids", torch.eye(n_agents))
         self.q = nn.Sequential(nn.Linear(obs_dim + act_dim + n_agents, hidden), nn.ReLU(),
                                nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+        # the hypernetworks' hidden width is FACMAC's and the official code's fixed 64 (hypernet_embed there)
         self.hyper_w1 = nn.Sequential(nn.Linear(state_dim, 64), nn.ReLU(), nn.Linear(64, n_agents * embed))
         self.hyper_b1 = nn.Linear(state_dim, embed)
         self.hyper_w_final = nn.Sequential(nn.Linear(state_dim, 64), nn.ReLU(), nn.Linear(64, embed))
@@ -232,7 +234,7 @@ class B3C:
     metrics = ("critic_loss", "actor_loss", "bc_loss", "q_data", "q_policy")
 
     def __init__(self, args: Args, n_agents, obs_dim, act_dim, state_dim, device, alpha: float, critic_clip: float):
-        self.args, self.device, self.alpha, self.critic_clip = args, device, alpha, critic_clip
+        self.args, self.alpha, self.critic_clip = args, alpha, critic_clip
         self.actor = Actor(n_agents, obs_dim, act_dim, args.hidden, args.comm, args.message_dim, args.heads,
                            args.self_only).to(device)
         self.critic = Critic(n_agents, obs_dim, act_dim, state_dim, args.hidden, args.mixer_embed).to(device)
@@ -247,7 +249,11 @@ class B3C:
     def update(self, batch):
         """One iteration in the official order: a' drawn from the actor as it is at the start; the actor step
         (Eq. 7) through the critic as it is at the start; the critic step (Eq. 3); the soft update of the
-        target critic. Returns the metrics, detached."""
+        target critic. Returns the metrics, detached.
+
+        The batch (data.ReplayBuffer.sample): state and next_state (B, S), obs and next_obs (B, N, obs_dim), action
+        (B, N, act_dim) in [-1, 1], reward (B,), done (B,): 1 where the next state is terminal, 0 at a time limit
+        (the target bootstraps through it unless --time-limits-terminal)."""
         args = self.args
         policy_action = self.actor.sample(batch["obs"])  # pi(o, m), reparameterised: Eq. 7's gradient flows through
         with torch.no_grad():
@@ -344,7 +350,7 @@ def evaluate(actor, task, episodes, seed, device, obs_convention="raw", frames=N
 
 def main(args: Args):
     """Train on --dataset, evaluating every --eval-every iterations; the record goes to runs/<run>/ (record.py)."""
-    run = record.Run(SCRIPT, args, args.run_name or record.default_run_name("b3c", args))
+    run = record.Run(SCRIPT, args, args.run_name or record.default_run_name(SCRIPT, args))
     if run.finished:
         return
     device = record.choose_device(args.device)
@@ -356,7 +362,6 @@ def main(args: Args):
                                          "fingerprint": data.fingerprint(dataset)}
     (_, N, obs_dim), act_dim, state_dim = dataset.obs.shape, dataset.action.shape[-1], dataset.state.shape[-1]
     torch.manual_seed(args.seed)  # after the dataset: a run that rolls it out starts as one that reads it
-    np.random.seed(args.seed)
     buffer = data.ReplayBuffer(dataset, device, seed=args.seed, time_limits_terminal=args.time_limits_terminal)
     print(f"dataset {args.task} {args.dataset}: {len(buffer.transitions):,} transitions, "
           f"return mean {buffer.return_mean:.1f}, max {buffer.return_max:.1f}")

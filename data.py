@@ -219,9 +219,14 @@ def save(dataset: Dataset, path: str):
     """Write atomically: a file at `path` is always complete."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = f"{path}.tmp.{os.getpid()}"
-    with open(tmp, "wb") as f:
-        np.savez(f, **{name: getattr(dataset, name) for name in FIELDS}, info=np.array(json.dumps(dataset.info)))
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            np.savez(f, **{name: getattr(dataset, name) for name in FIELDS}, info=np.array(json.dumps(dataset.info)))
+        os.replace(tmp, path)
+    except BaseException:  # a full disk or Ctrl-C mid-write: no half-written cache file stays
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
 
 
 def load_npz(path: str) -> Dataset:

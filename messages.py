@@ -12,10 +12,11 @@ The ablation keeps every agent's own message c^i and replaces only what the othe
 evaluate() runs the episodes, with the replacement hooked onto the actor's communication module.
 """
 
-import importlib
+import importlib.util
 import json
 import math
 import os
+import sys
 from dataclasses import dataclass
 from typing import Literal
 
@@ -27,6 +28,7 @@ import data
 import envs
 import record
 
+ROOT = os.path.dirname(os.path.abspath(__file__))
 MessageAblation = Literal["own", "others-shuffled", "others-mean", "self-only", "output-shuffled", "output-mean"]
 
 
@@ -58,19 +60,41 @@ class Args:
     observe from its observation alone, with its policy layer's message input, with its own encoding e^i, and with
     both (held-out R^2, the last quarter of the evaluation episodes), with bootstrap intervals of what the message
     input adds, over those episodes"""
+    script: str = ""
+    """the training script that wrote the model file, when it is not in this project's folder (a copy of
+    b3c_coda.py or omiga_coda.py kept elsewhere); by default the script the file names, from this folder"""
     device: str = "auto"
     """cpu, cuda, or auto (cuda when available)"""
     threads: int = 0
     """torch CPU threads (0: torch's default, one per core)"""
 
 
-def load_actor(path: str, device: torch.device):
-    """The training script that wrote a model file (its module), the actor in it, and what evaluating it needs."""
+def training_script(path: str, name: str, given: str = ""):
+    """The module of the training script `name` that wrote the model file at `path`: the .py file of that name in
+    this project's folder, or `given` (--script) when it lies elsewhere. Nothing else is imported."""
+    file = given or os.path.join(ROOT, name)
+    if os.path.basename(file) != name:
+        raise SystemExit(f"--script {given}: {path} was written by {name}, not by {os.path.basename(given)}")
+    if not os.path.isfile(file):
+        raise SystemExit(f"{path} was written by {name}, which is not in {ROOT}: give its file with --script")
+    module_name = name.removesuffix(".py")
+    loaded = sys.modules.get(module_name)
+    if loaded is not None and os.path.abspath(getattr(loaded, "__file__", "")) == os.path.abspath(file):
+        return loaded
+    spec = importlib.util.spec_from_file_location(module_name, file)
+    module = sys.modules[module_name] = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def load_actor(path: str, device: torch.device, script: str = ""):
+    """The training script that wrote a model file (its module; `script`: its file, when it is not in this project's
+    folder), the actor in it, and what evaluating it needs."""
     saved = record.load_file(path, "model.pt")
     if "swimmer_axes" in saved:  # its observations and actions have the other sign on rot1-rot9 (docs/envs.md)
         raise SystemExit(f"{path} was trained on the swimmer with {saved['swimmer_axes']} (before envs.py took "
                          f"MaMuJoCo's axes): evaluate it with the code of commit 743fd8d")
-    module = importlib.import_module(os.path.splitext(saved["script"])[0])
+    module = training_script(path, saved["script"], script)
     trained = saved["args"]
     actor = module.Actor(saved["n_agents"], saved["obs_dim"], saved["act_dim"], trained["hidden"], trained["comm"],
                          trained["message_dim"], trained["heads"], trained.get("self_only", False))
@@ -313,7 +337,7 @@ def run_folder_name(model_path: str) -> str:
 
 def main(args: Args):
     device = record.choose_device(args.device)
-    module, actor, saved = load_actor(args.model, device)
+    module, actor, saved = load_actor(args.model, device, args.script)
     task = saved["args"]["task"]
     episodes = record.evaluation_episodes(args.eval_episodes, task)
     if args.attention_map and actor.comm is None:

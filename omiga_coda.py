@@ -18,6 +18,7 @@ carry (ablations, attention maps, probes) is messages.py's.
 """
 
 import math
+import os
 from dataclasses import dataclass
 from typing import Literal
 
@@ -31,7 +32,7 @@ import data
 import envs
 import record
 
-SCRIPT = "omiga_coda.py"
+SCRIPT = os.path.basename(__file__)  # a copy under another name records, resumes and is analysed as itself
 
 
 @dataclass
@@ -96,8 +97,8 @@ class Args:
     torch_deterministic: bool = True
     """sets torch.backends.cudnn.deterministic (as CleanRL); the CPU path is deterministic either way"""
     run_name: str = ""
-    """folder under runs/ (default omiga_coda__<task>__<dataset>__<seed>; omiga__... with --no-comm, omiga_coda_self__...
-    with --self-only)"""
+    """folder under runs/ (default omiga_coda__<task>__<dataset>__<seed>; omiga__... with --no-comm,
+    omiga_coda_self__... with --self-only)"""
     resume: bool = False
     """continue training from runs/<run>/checkpoint.pt"""
     save_model: bool = True
@@ -189,7 +190,7 @@ class AgentValues(nn.Module):
 
 class Mixer(nn.Module):
     """One state-conditioned mixer for both decompositions: Q_tot = sum_i w_i Q_i + b, V_tot = sum_i w_i V_i + b,
-    with w_i = |.| > 0."""
+    with w_i = |.| >= 0."""
 
     def __init__(self, n_agents, state_dim, hidden):
         super().__init__()
@@ -197,7 +198,7 @@ class Mixer(nn.Module):
         self.weights = nn.Linear(hidden, n_agents)
         self.bias = nn.Linear(hidden, 1)
 
-    def forward(self, state):  # (B, S) -> w (B, N) positive, b (B,)
+    def forward(self, state):  # (B, S) -> w (B, N) non-negative, b (B,)
         h = self.body(state)
         return self.weights(h).abs(), self.bias(h).squeeze(-1)
 
@@ -209,12 +210,17 @@ def q_objective(q_tot, reward, done, next_v_tot, gamma):
 
 
 def weighted_advantage(target_q, v, w_target, alpha):
-    """z_i = w'_i (Q'_i(o^i, a^i) - V_i(o^i)) / alpha, clamped to [-10, 10] as the official code does: (B, N)."""
+    """z_i = w'_i (Q'_i(o^i, a^i) - V_i(o^i)) / alpha, clamped to [-10, 10]: (B, N). paper.txt prints Eq. 2 / 6's
+    weight as exp(w_i / alpha) (Q_i - V_i); this is the form of OMIGA's own paper and code, the exponent of the
+    weight exp(w_i (Q_i - V_i) / alpha), which is what makes it an advantage weight. The paper says nothing of
+    which networks enter z; as the official code: the target Q'_i and the target mixer's w'_i, the online V_i,
+    and the clamp."""
     return ((w_target * target_q - w_target * v) / alpha).clamp(-10, 10)
 
 
 def v_objective(z, v, w_target, alpha):
-    """OMIGA's V loss, Eq. 1's value regularisation made local: mean_i [exp(z_i) + w'_i V_i / alpha]. Its minimum
+    """OMIGA's V loss, as OMIGA's paper (Wang et al. 2024) and official code give it (the CODA paper gives no V
+    loss): the local form of Eq. 1's value regularisation: mean_i [exp(z_i) + w'_i V_i / alpha]. Its minimum
     over V_i sets E_a[exp(z_i)] = 1, V_i = (alpha / w'_i) log E_a exp(w'_i Q'_i / alpha), a soft maximum of the
     data's Q'_i. The official code scales it by exp(-max_z), max_z = max(max z, -1): so is it here (the exp
     cannot overflow; the gradient is scaled by the same positive constant)."""
@@ -241,7 +247,7 @@ class OMIGA:
     metrics = ("policy_loss", "q_loss", "v_loss")
 
     def __init__(self, args: Args, n_agents, obs_dim, act_dim, state_dim, device):
-        self.args, self.device = args, device
+        self.args = args
         self.actor = Actor(n_agents, obs_dim, act_dim, args.hidden, args.comm, args.message_dim, args.heads,
                            args.self_only).to(device)
         self.values = AgentValues(n_agents, obs_dim, act_dim, args.hidden).to(device)
@@ -261,7 +267,11 @@ class OMIGA:
 
     def update(self, batch):
         """One iteration in the official order: the policy step (Eq. 6), the Q step, the V step, the soft update
-        of the target networks. No loss depends on another's step. Returns the metrics, detached."""
+        of the target networks. No loss depends on another's step. Returns the metrics, detached.
+
+        The batch (data.ReplayBuffer.sample): state and next_state (B, S), obs and next_obs (B, N, obs_dim), action
+        (B, N, act_dim) in [-1, 1], reward (B,), done (B,): 1 where the next state is terminal, 0 at a time limit
+        (the target bootstraps through it unless --time-limits-terminal)."""
         args = self.args
         with torch.no_grad():  # the target networks
             w_target, _ = self.target_mixer(batch["state"])  # w'(s), (B, N)
@@ -321,7 +331,8 @@ def argument_problems(args: Args) -> list[str]:
 
 
 def make_learner(args: Args, n_agents, obs_dim, act_dim, state_dim, device, buffer: data.ReplayBuffer):
-    """OMIGA(+CODA); also returns what was in effect."""
+    """OMIGA(+CODA); also returns what was in effect. `buffer` is unused: OMIGA's settings do not depend on the
+    data (B3C's critic clip does), and both scripts' make_learner take the same arguments (record.benchmark)."""
     print(f"alpha {args.alpha}, action_eps {args.action_eps}")
     learner = OMIGA(args, n_agents, obs_dim, act_dim, state_dim, device)
     return learner, {"alpha": args.alpha, "action_eps": args.action_eps}
@@ -362,7 +373,7 @@ def evaluate(actor, task, episodes, seed, device, obs_convention="raw", frames=N
 
 def main(args: Args):
     """Train on --dataset, evaluating every --eval-every iterations; the record goes to runs/<run>/ (record.py)."""
-    run = record.Run(SCRIPT, args, args.run_name or record.default_run_name("omiga", args))
+    run = record.Run(SCRIPT, args, args.run_name or record.default_run_name(SCRIPT, args))
     if run.finished:
         return
     device = record.choose_device(args.device)
@@ -374,7 +385,6 @@ def main(args: Args):
                                          "fingerprint": data.fingerprint(dataset)}
     (_, N, obs_dim), act_dim, state_dim = dataset.obs.shape, dataset.action.shape[-1], dataset.state.shape[-1]
     torch.manual_seed(args.seed)  # after the dataset: a run that rolls it out starts as one that reads it
-    np.random.seed(args.seed)
     buffer = data.ReplayBuffer(dataset, device, seed=args.seed, time_limits_terminal=args.time_limits_terminal)
     print(f"dataset {args.task} {args.dataset}: {len(buffer.transitions):,} transitions, "
           f"return mean {buffer.return_mean:.1f}, max {buffer.return_max:.1f}")

@@ -18,8 +18,10 @@ import json
 import math
 import os
 import platform
+import shlex
 import signal
 import subprocess
+import sys
 import time
 import uuid
 from dataclasses import asdict
@@ -35,13 +37,13 @@ try:
 except ImportError:
     fcntl = None
 
-SCRIPTS = ("b3c_coda.py", "omiga_coda.py")
 # arguments a resumed run may change: they do not change what it computes (eval_only, messages, eval_output and
 # attention_map were flags of the scripts before messages.py; checkpoints of that time still hold them)
 CHANGEABLE_ON_RESUME = ("iterations", "threads", "device", "resume", "run_name", "log_every", "save_model",
                         "capture_video", "benchmark", "track", "wandb_project_name", "wandb_entity",
                         "eval_only", "messages", "eval_output", "attention_map")
 STOPPED = 75  # the exit status of a run that SIGUSR2 stopped at a checkpoint: --resume continues it
+INTERRUPTED = 130  # the exit status of a run that Ctrl-C stopped (128 + SIGINT, as a shell reports it)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -69,7 +71,8 @@ def check_arguments(args, problems: list[str]):
     if args.comm and (args.heads < 1 or args.message_dim % args.heads):
         problems.append(f"--heads {args.heads}: must be at least 1 and divide --message-dim {args.message_dim}")
     if args.self_only and not args.comm:
-        problems.append("--self-only --no-comm: the control is the CODA actor with its attention masked; drop --no-comm")
+        problems.append("--self-only --no-comm: the control is the CODA actor with its attention masked; "
+                        "drop --no-comm")
     try:
         data.check(args.task, args.dataset)  # the task is known and every behaviour policy the dataset needs exists
     except ValueError as error:
@@ -97,9 +100,10 @@ def evaluation_episodes(requested: int, task: str) -> int:
     return requested or (100 if task.startswith("pp-") else 32)
 
 
-def default_run_name(prefix: str, args) -> str:
+def default_run_name(script: str, args) -> str:
     """<prefix>_coda__<task>__<dataset>__<seed>; <prefix>__... with --no-comm, <prefix>_coda_self__... with
-    --self-only."""
+    --self-only. The prefix is the script's name without .py and _coda: b3c for b3c_coda.py, my_b3c for my_b3c.py."""
+    prefix = script.removesuffix(".py").removesuffix("_coda")
     dataset = os.path.basename(os.path.normpath(args.dataset))
     variant = ("_coda" if args.comm else "") + ("_self" if args.self_only else "")
     return f"{prefix}{variant}__{args.task}__{dataset}__{args.seed}"
@@ -138,10 +142,19 @@ class Run:
             dataset = data.load(args.task, args.dataset, args.dataset_episodes)
             return data.with_omiga_obs(dataset, args.task) if args.obs_convention == "omiga" else dataset
         except (ValueError, FileNotFoundError) as error:
-            if self.created:
-                os.remove(os.path.join(self.dir, "run.lock"))
-                os.rmdir(self.dir)
+            self.remove_if_empty()
             raise SystemExit(f"error: {error}") from None
+        except KeyboardInterrupt:  # data.save writes a cache file whole or not at all: nothing half-built stays
+            self.remove_if_empty()
+            print(f"interrupted while the dataset was loaded or rolled out: nothing was cached or trained; "
+                  f"`{resume_command(with_resume=False)}` starts again", file=sys.stderr)
+            raise SystemExit(INTERRUPTED) from None
+
+    def remove_if_empty(self):
+        """The run folder this process created, before it holds anything but its lock."""
+        if self.created:
+            os.remove(os.path.join(self.dir, "run.lock"))
+            os.rmdir(self.dir)
 
     def start(self, learner, buffer: data.ReplayBuffer, dataset_card: dict, in_effect: dict, dataset_built: bool,
               model: dict):
@@ -184,11 +197,30 @@ class Run:
         self.this_start = time.time()
         self.window_start, self.window, self.totals = time.time(), 0, {}
         self.saved_iteration = self.iteration  # that of the latest checkpoint, for the divergence message
+        self.interrupted = False
+        signal.signal(signal.SIGINT, self.request_interrupt)  # Ctrl-C: stop at the next iteration, never mid-write
+
+    def request_interrupt(self, signum, frame):
+        if self.interrupted:  # a second Ctrl-C: at once
+            raise KeyboardInterrupt
+        self.interrupted = True
+        print("\nCtrl-C: stopping after this iteration (Ctrl-C again to stop at once)", file=sys.stderr, flush=True)
+
+    def last_checkpoint(self) -> str:
+        if not self.saved_iteration:
+            return "there is no checkpoint yet"
+        return f"the last good checkpoint is {self.checkpoint_path} (iteration {self.saved_iteration:,})"
 
     def add(self, iteration: int, metrics: dict) -> bool:
         """Sum an iteration's metrics (on the device: no host sync per iteration). On a row to log (every
         --log-every, and at evaluations), also check them for divergence, print the progress line, and return
-        True."""
+        True. After Ctrl-C it ends the run with one line: where the last checkpoint is, and what continues it."""
+        if self.interrupted:
+            self.writer.close()
+            print(f"interrupted at iteration {iteration:,}: {self.last_checkpoint()}; "
+                  f"`{resume_command(with_resume=bool(self.saved_iteration))}` continues"
+                  + (" from it" if self.saved_iteration else ""), file=sys.stderr)
+            raise SystemExit(INTERRUPTED)
         for k, v in metrics.items():
             self.totals[k] = self.totals.get(k, 0.0) + v
         self.window += 1
@@ -220,8 +252,8 @@ class Run:
             write_video(os.path.join(self.dir, "videos", f"iteration_{iteration}.mp4"), frames, self.args.task)
         self.rows.append([iteration, round(now - self.start_time, 1), *(means[k] for k in self.learner.metrics),
                           *scores, round(speed, 1)])
-        write_rows_atomic(self.metrics_path, self.rows)
-        scalars = {f"{'values' if k.startswith('q_') else 'losses'}/{k}": means[k] for k in self.learner.metrics}
+        self.write_or_stop(write_rows_atomic, self.metrics_path, self.rows)
+        scalars = {f"{'losses' if k.endswith('_loss') else 'values'}/{k}": means[k] for k in self.learner.metrics}
         scalars["charts/SPS"] = speed
         if evaluation is not None:
             scalars |= {"eval/return": scores[0], "eval/normalized_score": scores[2]}
@@ -231,9 +263,9 @@ class Run:
         if self.wandb is not None:
             self.wandb.log(scalars, step=iteration)
         if evaluation is not None and self.args.save_model:
-            save_model(os.path.join(self.dir, "model.pt"), self.script, self.learner.actor, self.args, self.model,
-                       iteration)
-        save_atomic({"script": self.script, "args": asdict(self.args), "dataset": self.dataset_card,
+            self.write_or_stop(save_model, os.path.join(self.dir, "model.pt"), self.script, self.learner.actor,
+                               self.args, self.model, iteration)
+        self.write_or_stop(save_atomic, {"script": self.script, "args": asdict(self.args), "dataset": self.dataset_card,
                      "learner": self.learner.state_dict(), "sampler_rng": self.buffer.generator.get_state(),
                      "torch_rng": torch.get_rng_state(), "iteration": iteration,
                      "seconds": time.time() - self.start_time}, self.checkpoint_path)  # a stop loses < --log-every
@@ -243,6 +275,19 @@ class Run:
             print(f"stopped by SIGUSR2 at iteration {iteration:,}, after its checkpoint; --resume continues",
                   flush=True)
             raise SystemExit(STOPPED)
+
+    def write_or_stop(self, write, *arguments):
+        """write(*arguments), the last argument naming the file; where it fails (a full disk, a quota), the run ends
+        with one line: what could not be written, the last good checkpoint, and what continues the run. The atomic
+        writers leave no temporary file."""
+        try:
+            write(*arguments)
+        except (OSError, RuntimeError) as error:  # torch.save reports a full disk as a RuntimeError
+            path = arguments[-1] if isinstance(arguments[-1], str) else arguments[0]
+            reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+            raise SystemExit(f"could not write {path} ({reason}; is the disk full?): {self.last_checkpoint()}; "
+                             f"free some space, then `{resume_command(with_resume=bool(self.saved_iteration))}` "
+                             f"continues") from None
 
     def request_stop(self, signum, frame):
         """SIGUSR2: stop at the next checkpoint (a stop there loses nothing and keeps every row as it would be)."""
@@ -297,8 +342,9 @@ def load_file(path: str, what: str, script: str | None = None) -> dict:
         if reason.startswith("Weights only load failed"):
             reason = "it holds objects other than tensors and plain values; refused without loading them"
         raise SystemExit(f"{path}: not a readable {what} ({reason})") from None
-    if not isinstance(saved, dict) or saved.get("script") not in SCRIPTS:
-        raise SystemExit(f"{path}: not a {what} written by {' or '.join(SCRIPTS)}")
+    written_by = saved.get("script") if isinstance(saved, dict) else None
+    if not (isinstance(written_by, str) and written_by.endswith(".py") and written_by == os.path.basename(written_by)):
+        raise SystemExit(f"{path}: not a {what} written by a training script (b3c_coda.py, omiga_coda.py or a copy)")
     if script is not None and saved["script"] != script:
         raise SystemExit(f"{path} was trained by {saved['script']}: use it with {saved['script']}")
     return saved
@@ -398,9 +444,13 @@ def finish_run_record(run_dir: str, seconds: float):
 def write_text_atomic(path: str, text: str):
     """Write to a temporary file of this process, then rename it: a reader never sees half a file."""
     tmp = f"{path}.tmp.{os.getpid()}"
-    with open(tmp, "w", newline="") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        remove_quietly(tmp)
+        raise
 
 
 def write_rows_atomic(path: str, rows: list[list]):
@@ -411,8 +461,27 @@ def write_rows_atomic(path: str, rows: list[list]):
 
 def save_atomic(obj, path):
     tmp = f"{path}.tmp.{os.getpid()}"
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    except BaseException:  # a full disk or Ctrl-C mid-write: the previous file stays, and no half of the new one
+        remove_quietly(tmp)
+        raise
+
+
+def remove_quietly(path: str):
+    try:
+        os.remove(path)
+    except OSError:
+        pass
+
+
+def resume_command(with_resume: bool = True) -> str:
+    """The command this process was started with (the script and its arguments), with --resume added."""
+    argv = [os.path.relpath(sys.argv[0]) if os.path.isabs(sys.argv[0]) else sys.argv[0], *sys.argv[1:]]
+    if with_resume and "--resume" not in argv:
+        argv.append("--resume")
+    return "python " + shlex.join(argv)
 
 
 def log_rows_up_to(path: str, header: list[str], last: int) -> list[list]:

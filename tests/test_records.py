@@ -18,7 +18,7 @@ import b3c_coda
 import data
 import omiga_coda
 import record
-import results
+import runs
 import sweep
 from conftest import run_warm
 from test_results import write_run
@@ -102,7 +102,7 @@ def test_a_kill_after_any_write_then_resume_gives_the_uninterrupted_record(tiny_
         assert losses_and_evaluations(run_dir / "metrics.csv") == straight, name
         assert torch.load(run_dir / "checkpoint.pt", weights_only=True)["iteration"] == 40
         assert json.load(open(run_dir / "run.json"))["finished"]  # also where the kill came before it was marked
-        assert len(results.read_metrics(str(run_dir / "metrics.csv"), 40, 20)) == 2
+        assert len(runs.read_metrics(str(run_dir / "metrics.csv"), 40, 20)) == 2
         tensorboard_matches_metrics(run_dir)  # no step twice, none missing, after any kill
     for (file, count), (_, out, _) in zip(kill_points, resumed):
         assert ("is finished: its checkpoint is at iteration 40" in out) == ((file, count) == ("checkpoint.pt", 4))
@@ -117,7 +117,7 @@ def tensorboard_matches_metrics(run_dir):
     with open(run_dir / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     tags = {
-        name: f"{'values' if name.startswith('q_') else 'losses'}/{name}"
+        name: f"{'losses' if name.endswith('_loss') else 'values'}/{name}"
         for name in rows[0]
         if name
         not in (
@@ -245,7 +245,7 @@ def process_alive(pid):
 def test_a_sigkilled_sweep_leaves_no_training_process(tiny_pp, tmp_path):
     command = [
         sys.executable,
-        os.path.join(ROOT, "sweep.py"),
+        os.path.join(ROOT, "study", "sweep.py"),
         "--tasks",
         "pp-0.5",
         "--datasets",
@@ -450,8 +450,8 @@ def results_record(tmp_path):
 
 def test_the_checked_record_is_read(results_record):
     root, path = results_record
-    assert [e[0] for e in results.read_metrics(str(path), 40_000, 10_000)] == [10_000, 20_000, 30_000, 40_000]
-    assert results.read_runs(str(root))[0].complete
+    assert [e[0] for e in runs.read_metrics(str(path), 40_000, 10_000)] == [10_000, 20_000, 30_000, 40_000]
+    assert runs.read_runs(str(root))[0].complete
 
 
 def with_field(lines, number, column, value):
@@ -485,7 +485,7 @@ def test_a_damaged_record_is_refused_naming_the_file_and_row(results_record, dam
     damaged = damage(lines)
     path.write_text("\n".join(damaged) + ("" if message == "cut mid-line" else "\n"))
     with pytest.raises(ValueError, match=str(path)) as error:
-        results.read_runs(str(root))
+        runs.read_runs(str(root))
     assert message in str(error.value)
     args = sweep.Args(
         algorithms=("b3c",),
@@ -506,7 +506,8 @@ def test_a_damaged_record_is_refused_naming_the_file_and_row(results_record, dam
 def test_results_help_prints_help_and_writes_nothing(tmp_path):
     before = os.stat(os.path.join(ROOT, "RESULTS.md")).st_mtime_ns
     result = subprocess.run(
-        [sys.executable, os.path.join(ROOT, "results.py"), "--help"], capture_output=True, text=True, timeout=120
+        [sys.executable, os.path.join(ROOT, "study", "report.py"), "--help"], capture_output=True, text=True,
+        timeout=120,
     )
     assert result.returncode == 0 and "usage" in result.stdout.lower() and "--reps" in result.stdout
     assert os.stat(os.path.join(ROOT, "RESULTS.md")).st_mtime_ns == before

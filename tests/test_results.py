@@ -9,7 +9,11 @@ import sys
 
 import pytest
 
-import results
+import claims
+import report
+import runs
+import tables
+
 
 
 def has_row(text, start, end):
@@ -123,22 +127,23 @@ def study(tmp_path):
 
 
 def test_score_is_the_mean_of_the_last_three_evaluations(study):
-    run = results.read_run(str(study / "b3c__hc-k1__e-m2__2"))
+    run = runs.read_run(str(study / "b3c__hc-k1__e-m2__2"))
     assert run.complete and run.score == pytest.approx((1002 + 1100 + 1200) / 3)
     assert run.normalised == pytest.approx(run.score / 1000.0)
     assert run.case == ("b3c", "hc-k1", "e-m2", "") and run.seed == 2
-    assert results.read_run(str(study / "b3c__hc-k1__m2__0__alpha8.0")).setting == "alpha8.0"
-    assert not results.read_run(str(study / "b3c_coda__hc-k1__e-m1__0")).complete
+    assert runs.read_run(str(study / "b3c__hc-k1__m2__0__alpha8.0")).setting == "alpha8.0"
+    assert not runs.read_run(str(study / "b3c_coda__hc-k1__e-m1__0")).complete
 
 
 def test_report_tables_and_aggregates(study):
-    text, readme, _ = results.report(str(study), reps=100)
+    text, readme, _ = report.report(str(study), reps=100)
     coda = [(3000 + 3000 + 3000 + 30 * s) / 3 for s in range(3)]
     mean, std = sum(coda) / 3, (sum((c - sum(coda) / 3) ** 2 for c in coda) / 2) ** 0.5  # the sample std
     row = next(line for line in text.splitlines() if line.startswith("| hc-k1 e-m2 | 1000.0 / 2000.0 |"))
     assert f"{mean:.1f} +- {std:.1f} (3)" in row and "3320.6 +- 319.2" in row  # ours beside the paper's
     assert has_row(text, "| partial, X = B3C | 1.000 [1.000, 1.000] | ", "| 2 x 3 | 6 of 6 (0) |")  # wins every pair
-    assert "| b3c_coda__hc-k1__e-m2__0 | partial | 1100.0 | 2990.0-3010.0 | 3000.0 | 1500.0 | 2500.0 | - | - | - |" in text
+    assert "| b3c_coda__hc-k1__e-m2__0 | partial | 1100.0 | 2990.0-3010.0 | 3000.0 | 1500.0 | 2500.0 | - | - | - |" \
+        in text
     assert "Unfinished: b3c_coda__hc-k1__e-m1__0 (20,000 iterations)" in text
     row = next(line for line in text.splitlines() if line.startswith("| hc-k1 e-m1 |"))  # a cut-off run: not run
     assert row.startswith("| hc-k1 e-m1 | - | not run | 2112.3 +- 72.5 | not run |")
@@ -178,7 +183,7 @@ def test_report_tables_and_aggregates(study):
 def test_a_rerun_is_reported_beside_its_run_and_not_pooled(study):
     """A rerun (results/reruns/) of seed 0 with the fair ablations: its own row in the message table and its score
     beside the committed run's, while Table 1 keeps the three committed seeds."""
-    before, _, _ = results.report(str(study), reps=100)
+    before, _, _ = report.report(str(study), reps=100)
     write_run(
         study / "reruns",
         "b3c_coda__hc-k1__e-m2__0__rerun",
@@ -194,13 +199,14 @@ def test_a_rerun_is_reported_beside_its_run_and_not_pooled(study):
             "self-only": [1000.0, 3.0],
         },
     )
-    text, _, _ = results.report(str(study), reps=100)
+    text, _, _ = report.report(str(study), reps=100)
 
     def table_1(t):
         return t.split("## Table 1: returns")[1].split("## Aggregates")[0]
 
     assert table_1(text) == table_1(before)
-    assert "| b3c_coda__hc-k1__e-m2__0__rerun | partial | 1100.0 | - | 2900.0 | 2800.0 | 2850.0 | 1000.0 | - | - |" in text
+    assert "| b3c_coda__hc-k1__e-m2__0__rerun | partial | 1100.0 | - | 2900.0 | 2800.0 | 2850.0 | 1000.0 | - | - |" \
+        in text
     assert "| b3c_coda__hc-k1__e-m2__0__rerun | 3000.0 | 2900.0 |" in text
     assert "| reruns | 1/10 |" in text
 
@@ -217,7 +223,7 @@ def test_a_parked_run_shows_its_evaluations_so_far_and_no_score(study):
         iterations=1_000_000,
         eval_every=50_000,
     )
-    text, _, _ = results.report(str(study), reps=100)
+    text, _, _ = report.report(str(study), reps=100)
     assert "- b3c__hc-k1__e-m2__0__iterations1000000: 1500.0 at 50,000, 1600.0 at 100,000" in text
     assert "No 1e6 run has finished yet" in text and "| headline-1e6 | 0/3 |" in text
     # drawn beside the case's 1e5 runs as far as it went
@@ -269,7 +275,7 @@ def test_the_1e6_runs_name_the_rollout_each_trained_on(study):
         eval_every=50_000,
         dataset_mean=1010.0,
     )
-    text, _, _ = results.report(str(study), reps=100)
+    text, _, _ = report.report(str(study), reps=100)
     section = text.split("## The paper's protocol: 1e6 iterations")[1].split("\n## ")[0]
     assert "No 1e6 run has finished yet" not in section
     assert "Solid: 1e6 iterations, evaluated every 5e4; dashed: a parked 1e6 run's evaluations so far" in section
@@ -322,7 +328,7 @@ def test_runs_on_different_rollouts_are_not_set_side_by_side_as_a_pair(study):
         dataset_mean=1010.0,
         messages={"own": [3000.0, 5.0]},
     )
-    text, _, _ = results.report(str(study), reps=100)
+    text, _, _ = report.report(str(study), reps=100)
     assert "| b3c_coda__hc-k1__e-m2__0__iterations1000000 | partial | - | - | 2000.0 |" in text
     assert "| b3c_coda__hc-k1__e-m2__0__iterations1000000__rerun | partial | 1000.0 | - | 3000.0 |" in text
     assert "| B3C | hc-k1 e-m2 | iterations1000000 | 1000.0 (1) | 2000.0 (1) | 1010.0 / 1000.0 |" in text
@@ -333,8 +339,8 @@ def test_one_seed_per_case_gives_no_interval(tmp_path):
     for task in ("hc-k1", "sw-k0"):
         write_run(tmp_path, f"b3c__{task}__e-m2__0", task, "e-m2", 0, [100, 200, 300], False)
         write_run(tmp_path, f"b3c_coda__{task}__e-m2__0", task, "e-m2", 0, [100, 200, 400], True)
-    table = results.by_case(results.read_runs(str(tmp_path)))
-    text = results.aggregates(table, 100, results.improvements(table, 100))
+    table = runs.by_case(runs.read_runs(str(tmp_path)))
+    text = tables.aggregates(table, 100, claims.improvements(table, 100))
     assert "| partial | B3C+CODA | 2 x 1 | 0.233 (one seed: no interval) | 0.233 (one seed: no interval) |" in text
     assert has_row(text, "| partial, X = B3C | 1.000 (one seed: no interval) | ", "| 2 x 1 | 2 of 2 (0) |")
 
@@ -343,7 +349,7 @@ def test_aggregates_take_the_largest_block_of_cases_by_seeds(study):
     """A case with one seed of each variant must not cut the other cases down to one seed each."""
     write_run(study, "b3c__sw-k0__e-m2__0", "sw-k0", "e-m2", 0, [100, 200, 300], False)
     write_run(study, "b3c_coda__sw-k0__e-m2__0", "sw-k0", "e-m2", 0, [100, 200, 50], True)
-    text, _, _ = results.report(str(study), reps=100)
+    text, _, _ = report.report(str(study), reps=100)
     assert "| partial | B3C+CODA | 2 x 3 (of 3 cases run) |" in text  # 2 cases x 3 seeds hold more scores than 3 x 1
     # sw-k0, where CODA loses, left out of the interval, not of the pairs
     assert has_row(text, "| partial, X = B3C | 1.000 [1.000, 1.000] | ", "| 2 x 3 (of 3 cases run) | 6 of 7 (0) |")
@@ -354,10 +360,10 @@ def test_a_row_whose_runs_saw_different_rollouts_lists_each_dataset(study):
     """Seed 3 trained on a rebuild of the dataset (another CPU): the row names both datasets, and the run is
     normalised by its own dataset's mean."""
     write_run(study, "b3c__hc-k1__e__3", "hc-k1", "e", 3, [100, 200, 300], False, dataset_mean=800.0)
-    text, _, _ = results.report(str(study), reps=100)
+    text, _, _ = report.report(str(study), reps=100)
     assert any(line.startswith("| hc-k1 e | 800.0 / 2000.0 or 1000.0 / 2000.0 |") for line in text.splitlines())
     assert any(line.startswith("| hc-k1 e-m2 | 1000.0 / 2000.0 |") for line in text.splitlines())
-    assert results.read_run(str(study / "b3c__hc-k1__e__3")).normalised == pytest.approx(200 / 800)
+    assert runs.read_run(str(study / "b3c__hc-k1__e__3")).normalised == pytest.approx(200 / 800)
 
 
 def test_a_rerun_stands_beside_its_committed_run_with_both_datasets(study):
@@ -372,7 +378,7 @@ def test_a_rerun_stands_beside_its_committed_run_with_both_datasets(study):
         True,
         dataset_mean=1012.5,
     )
-    text, _, _ = results.report(str(study), reps=100)
+    text, _, _ = report.report(str(study), reps=100)
     assert "| b3c_coda__hc-k1__e-m2__0__rerun | 3000.0 | 3300.0 | 1000.0 / 1012.5 |" in text
     assert "| hc-k1 e-m2 | 1000.0 / 2000.0 |" in text and "| 3010.0 +- 10.0 (3) |" in text  # Table 1 without it
 
@@ -384,7 +390,7 @@ def test_the_omiga_count_claim_reads_the_papers_table_the_same_way_and_waits_for
         for dataset in ("e", "m", "mr", "me"):
             write_run(tmp_path, f"omiga__{task}__{dataset}__0", task, dataset, 0, [100, 200, 300], False)
             write_run(tmp_path, f"omiga_coda__{task}__{dataset}__0", task, dataset, 0, [100, 200, 400], True)
-    text, _, _ = results.report(str(tmp_path), reps=100)
+    text, _, _ = report.report(str(tmp_path), reps=100)
     assert (
         "| ahead in 12, behind in 0, tied in 0 of 12 cases (mean gap over the same-seed, same-rollout pairs; a tie "
         "within 2 standard errors); the paper's Table 1 read by sign: ahead in 7, behind in 5; ours agrees with the "
@@ -403,49 +409,52 @@ def test_a_count_calls_a_gap_within_the_evaluation_noise_a_tie_and_pairs_only_ma
             write_run(
                 tmp_path, f"omiga_coda__{task}__{dataset}__1", task, dataset, 1, [9000] * 3, True, dataset_mean=999.0
             )  # no baseline on its rollout: left out of the count
-    text, _, _ = results.report(str(tmp_path), reps=100)
+    text, _, _ = report.report(str(tmp_path), reps=100)
     assert "| ahead in 4, behind in 4, tied in 4 of 12 cases" in text
-    assert results.tie_or_sign(2.0, 1.44) == 0 and results.tie_or_sign(-3.0, 1.44) == -1
+    assert claims.tie_or_sign(2.0, 1.44) == 0 and claims.tie_or_sign(-3.0, 1.44) == -1
 
 
 def test_the_same_results_give_the_same_bytes(study):
-    first = results.report(str(study), reps=100)
+    first = report.report(str(study), reps=100)
     figures = {name: (study / "figures" / name).read_bytes() for name in os.listdir(study / "figures")}
-    assert results.report(str(study), reps=100) == first
+    assert report.report(str(study), reps=100) == first
     assert figures == {name: (study / "figures" / name).read_bytes() for name in os.listdir(study / "figures")}
 
 
-def test_a_record_of_another_script_is_refused(tmp_path):
-    write_run(tmp_path, "sac__hc__e__0", "hc", "e", 0, [1, 2, 3], False, script="sac.py")
-    with pytest.raises(ValueError, match="written by 'sac.py'"):
-        results.read_runs(str(tmp_path))
+def test_a_copy_is_read_as_its_own_algorithm_and_a_non_script_is_refused(tmp_path):
+    write_run(tmp_path, "my_b3c__hc__e__0", "hc", "e", 0, [1, 2, 3], False, script="my_b3c.py")
+    (run,) = runs.read_runs(str(tmp_path))
+    assert (run.family, run.column, run.case[0]) == ("my_b3c", "my_b3c", "my_b3c")
+    write_run(tmp_path, "odd__hc__e__0", "hc", "e", 0, [1, 2, 3], False, script="../odd")
+    with pytest.raises(ValueError, match="written by '../odd', not by a training script"):
+        runs.read_runs(str(tmp_path))
 
 
 def test_the_readme_results_table_is_what_results_holds():
     """The README's results block is results.py's, from the committed results/ (the table; its last line, the
     probability of improvement, needs the bootstrap and is checked by the report's own test)."""
-    table = results.by_case(results.read_runs())
-    with open(os.path.join(os.path.dirname(results.RESULTS), "README.md")) as f:
-        block = f.read().split(results.README_BEGIN)[1].split(results.README_END)[0]
-    expected = results.readme_table(table, {})
+    table = runs.by_case(runs.read_runs())
+    with open(os.path.join(os.path.dirname(runs.RESULTS), "README.md")) as f:
+        block = f.read().split(report.README_BEGIN)[1].split(report.README_END)[0]
+    expected = tables.readme_table(table, {})
     assert block.startswith("\n" + expected) and "probability of improvement P(B3C+CODA > B3C)" in block
 
 
 def test_each_algorithm_page_shows_what_results_holds():
     """docs/b3c_coda.md and docs/omiga_coda.md end in results.py's section, from the committed results/."""
-    table = results.by_case(results.read_runs())
-    for family, page in results.DOCS_PAGES.items():
-        with open(os.path.join(os.path.dirname(results.RESULTS), page)) as f:
-            block = f.read().split(results.DOCS_BEGIN)[1].split(results.DOCS_END)[0]
-        assert block == "\n" + results.algorithm_results(table, family, f"results/figures/learning_curves_{family}.png")
+    table = runs.by_case(runs.read_runs())
+    for family, page in tables.DOCS_PAGES.items():
+        with open(os.path.join(os.path.dirname(runs.RESULTS), page)) as f:
+            block = f.read().split(report.DOCS_BEGIN)[1].split(report.DOCS_END)[0]
+        assert block == "\n" + tables.algorithm_results(table, family, f"results/figures/learning_curves_{family}.png")
         assert "| hc-k1 e |" in block  # both algorithms have run it
 
 
 def test_the_report_runs_without_torch_or_mujoco(study):
-    """results.py reads records only: it never imports the training code, torch or MuJoCo."""
+    """The report reads records only: it never imports the training code, torch or MuJoCo."""
     code = (
-        f"import sys; sys.path.insert(0, {os.path.dirname(results.RESULTS)!r}); import results; "
-        f"results.report({str(study)!r}, reps=50); "
+        f"import sys; sys.path.insert(0, {os.path.join(os.path.dirname(runs.RESULTS), 'study')!r}); import report; "
+        f"report.report({str(study)!r}, reps=50); "
         "print(sorted(m for m in ('torch', 'mujoco', 'gymnasium', 'b3c_coda', 'omiga_coda', 'envs', 'data') "
         "if m in sys.modules))"
     )
@@ -457,7 +466,7 @@ def test_the_alpha_sweep_compares_every_alpha_on_the_seeds_it_ran(study):
     """Seeds 0 and 1 ran at Table 2's alpha (4 on hc-k1 m2), only seed 0 at alpha 8: the Table 2 cell is seed 0's."""
     write_run(study, "b3c__hc-k1__m2__0", "hc-k1", "m2", 0, [10, 20, 30], False)
     write_run(study, "b3c__hc-k1__m2__1", "hc-k1", "m2", 1, [100, 200, 300], False)
-    text, _, _ = results.report(str(study), reps=100)
+    text, _, _ = report.report(str(study), reps=100)
     assert "| hc-k1 m2 | 4 (Table 2) | 20.0 (1) |  |" in text
     assert "| hc-k1 m2 | 8 | 2.0 (1) |  |" in text
 
@@ -468,11 +477,11 @@ def test_cases_with_one_seed_do_not_take_the_interval_from_cases_with_three(stud
     for task, dataset in [("hc-k0", d) for d in ("e", "m1", "m2", "e-m1", "e-m2")] + [("sw-k0", "e"), ("sw-k0", "m1")]:
         write_run(study, f"b3c__{task}__{dataset}__0", task, dataset, 0, [100, 200, 300], False)
         write_run(study, f"b3c_coda__{task}__{dataset}__0", task, dataset, 0, [100, 200, 400], True)
-    table = results.by_case(results.read_runs(str(study)))
-    improvement = results.improvements(table, 100)
-    text = results.aggregates(table, 100, improvement)
+    table = runs.by_case(runs.read_runs(str(study)))
+    improvement = claims.improvements(table, 100)
+    text = tables.aggregates(table, 100, improvement)
     assert has_row(text, "| partial, X = B3C | 1.000 [1.000, 1.000] | ", "| 2 x 3 (of 9 cases run) | 13 of 13 (0) |")
-    text, _, _ = results.report(str(study), reps=100)
+    text, _, _ = report.report(str(study), reps=100)
     assert (
         "same-seed pairs, 0 tied | 2 x 3 (of 9 cases run) | open: 9 of 21 cases run; so far reproduced (a clear gain) |"
         in text
@@ -481,30 +490,30 @@ def test_cases_with_one_seed_do_not_take_the_interval_from_cases_with_three(stud
 
 def test_interval_verdict_names_what_the_interval_measures():
     # a probability of improvement against 0.5, a rank correlation against 0
-    assert results.interval_verdict({"lo": 0.6, "hi": 0.9}, 0.5, 3, 3, True) == "reproduced (a clear gain)"
-    assert results.interval_verdict({"lo": 0.1, "hi": 0.4}, 0.5, 3, 3, False) == "not reproduced (a clear loss)"
-    assert results.interval_verdict({"lo": 0.42, "hi": 0.58}, 0.5, 3, 3, False) == (
+    assert claims.interval_verdict({"lo": 0.6, "hi": 0.9}, 0.5, 3, 3, True) == "reproduced (a clear gain)"
+    assert claims.interval_verdict({"lo": 0.1, "hi": 0.4}, 0.5, 3, 3, False) == "not reproduced (a clear loss)"
+    assert claims.interval_verdict({"lo": 0.42, "hi": 0.58}, 0.5, 3, 3, False) == (
         "reproduced (no gain: the interval lies inside [0.4, 0.6])"
     )
     wide = "inconclusive (the interval includes 0.5 and reaches beyond [0.4, 0.6])"
-    assert results.interval_verdict({"lo": 0.3, "hi": 0.7}, 0.5, 3, 3, False) == wide  # underpowered, not "no gain"
-    assert results.interval_verdict({"lo": 0.0, "hi": 1.0}, 0.5, 3, 3, True) == wide
+    assert claims.interval_verdict({"lo": 0.3, "hi": 0.7}, 0.5, 3, 3, False) == wide  # underpowered, not "no gain"
+    assert claims.interval_verdict({"lo": 0.0, "hi": 1.0}, 0.5, 3, 3, True) == wide
     correlation = {"lo": 0.02, "hi": 0.96}
     assert (
-        results.interval_verdict(correlation, 0.0, 12, 18, True, effect="correlation")
+        claims.interval_verdict(correlation, 0.0, 12, 18, True, effect="correlation")
         == "open: 12 of 18 cases run; so far reproduced (a clear positive correlation)"
     )
     assert (
-        results.interval_verdict({"lo": -0.3, "hi": 0.8}, 0.0, 18, 18, True, effect="correlation")
+        claims.interval_verdict({"lo": -0.3, "hi": 0.8}, 0.0, 18, 18, True, effect="correlation")
         == "inconclusive (the interval includes 0 and reaches beyond [-0.2, 0.2])"
     )
     assert (
-        results.interval_verdict({"lo": -0.1, "hi": 0.15}, 0.0, 18, 18, True, effect="correlation")
+        claims.interval_verdict({"lo": -0.1, "hi": 0.15}, 0.0, 18, 18, True, effect="correlation")
         == "not reproduced (no correlation: the interval lies inside [-0.2, 0.2])"
     )
     # every case run, but not every case on the paper's three seeds: still open
     assert (
-        results.interval_verdict({"lo": -0.3, "hi": 0.8}, 0.0, 18, 18, True, effect="correlation", few_seeds=12)
+        claims.interval_verdict({"lo": -0.3, "hi": 0.8}, 0.0, 18, 18, True, effect="correlation", few_seeds=12)
         == "open: 12 of the 18 cases have fewer than the paper's three seeds; "
         "so far inconclusive (the interval includes 0 and reaches beyond [-0.2, 0.2])"
     )
@@ -526,7 +535,7 @@ def test_a_committed_probe_is_a_row_of_the_message_section_judged_against_its_ta
     (tmp_path / "b3c__hc-k0__e__0" / "probe.json").write_text(json.dumps({"agents": control}))
     (tmp_path / "b3c_coda__hc-k0__e__0" / "probe.json").write_text(json.dumps({"agents": coda}))
     (tmp_path / "b3c_coda__hc-k1__e__0" / "probe.json").write_text(json.dumps({"agents": coda}))
-    text, _, _ = results.report(str(tmp_path), reps=50)
+    text, _, _ = report.report(str(tmp_path), reps=50)
     row = "| 0.400 | 0.700 | +0.300 [+0.250] | 0.750 | 0.760 | +0.010 [-0.010] | 2 of 3 |"
     assert f"| b3c_coda__hc-k0__e__0 {row} 1 of 3 |" in text
     assert f"| b3c_coda__hc-k1__e__0 {row} no control on this task |" in text
@@ -541,7 +550,7 @@ def test_an_ablation_drop_counts_as_reliance_only_beyond_its_noise_and_its_match
         write_run(tmp_path, name, task, "e", 0, [own, own, final or own], True, iterations=iterations,
                   messages=messages)
         (tmp_path / name / "noise_floor.json").write_text(json.dumps({"own": floor}))
-        return results.read_run(str(tmp_path / name))
+        return runs.read_run(str(tmp_path / name))
 
     control = actor("b3c_coda__hc__e__0", "hc", 3000.0, 2850.0, [2990.0, 3010.0, 3005.0])  # a 5 % drop
     relies = actor("b3c_coda__hc-k1__e__0", "hc-k1", 3000.0, 2700.0, [2980.0, 3000.0, 3020.0])  # 10 %, spread 40
@@ -552,10 +561,46 @@ def test_an_ablation_drop_counts_as_reliance_only_beyond_its_noise_and_its_match
                  final=3400.0)
     longer = actor("b3c_coda__hc-k1__e-m2__0", "hc-k1", 3000.0, 2000.0, [2990.0, 3000.0, 3010.0],
                    iterations=200_000)
-    runs = [control, relies, like_control, noisy, half, longer]
-    assert results.reliance(control, runs) == "control: -5 %"
-    assert results.reliance(relies, runs).startswith("yes: -10 %, beyond its noise and the controls' largest drop (5 %)")
-    assert results.reliance(like_control, runs) == "no: -4 %, not beyond the controls' largest drop (5 %)"
-    assert results.reliance(noisy, runs) == "no: -10 %, within its noise"
-    assert results.reliance(half, runs) == "no: -10 %, within its noise"
-    assert results.reliance(longer, runs) == "not known: -33 %, beyond its noise; no matched control yet"
+    actors = [control, relies, like_control, noisy, half, longer]
+    assert claims.reliance(control, actors) == "control: -5 %"
+    assert claims.reliance(relies, actors).startswith(
+        "yes: -10 %, beyond its noise and the controls' largest drop (5 %)")
+    assert claims.reliance(like_control, actors) == "no: -4 %, not beyond the controls' largest drop (5 %)"
+    assert claims.reliance(noisy, actors) == "no: -10 %, within its noise"
+    assert claims.reliance(half, actors) == "no: -10 %, within its noise"
+    assert claims.reliance(longer, actors) == "not known: -33 %, beyond its noise; no matched control yet"
+
+
+def write_control(root, task, dataset, seed, returns):
+    """A control run (--self-only) as b3c_coda.py writes it: comm and self_only both true."""
+    name = f"b3c_coda_self__{task}__{dataset}__{seed}"
+    write_run(root, name, task, dataset, seed, returns, True)
+    record = json.loads((root / name / "run.json").read_text())
+    record["args"]["self_only"] = True
+    (root / name / "run.json").write_text(json.dumps(record))
+
+
+@pytest.mark.parametrize("control_scores, reading", [
+    (100.0, "So far the gain is the messages'"),  # the control scores as B3C does
+    (300.0, "So far the gain is the network's"),  # the control scores as B3C+CODA does
+])
+def test_the_control_row_reads_whose_gain_it_is(tmp_path, control_scores, reading):
+    for task, dataset in (("hc-k1", "e"), ("hc-k1", "e-m1")):
+        for seed in (0, 1, 2):
+            write_run(tmp_path, f"b3c__{task}__{dataset}__{seed}", task, dataset, seed, [100.0 + seed] * 3, False)
+            write_run(tmp_path, f"b3c_coda__{task}__{dataset}__{seed}", task, dataset, seed, [300.0 + seed] * 3, True)
+            write_control(tmp_path, task, dataset, seed, [control_scores + seed + 0.5] * 3)
+    text, _, _ = report.report(str(tmp_path), reps=100)
+    row = next(line for line in text.splitlines() if line.startswith("| *Ours:*"))
+    if control_scores < 200:  # B3C+CODA clearly above the control, the control not clearly above B3C
+        assert "P(B3C+CODA > control) = 1.000 [1.000, 1.000]" in row and "P(control > B3C) = 0.667" in row
+        assert row.endswith("| 2 x 3 | open: 2 of 6 cases run; so far supported (a clear gain) |")
+    else:  # the control clearly above B3C, B3C+CODA level with it
+        assert "P(control > B3C) = 1.000 [1.000, 1.000]" in row
+        assert "0 of 6 same-seed, same-rollout pairs, 6 tied" in row
+        assert row.endswith("| 2 x 3 | open: 2 of 6 cases run; so far inconclusive (the interval includes 0.5 and "
+                            "reaches beyond [0.4, 0.6]) |")
+    assert reading in text
+    # the per-case table sets the three side by side, and the control runs are not pooled into B3C+CODA's column
+    assert f"| hc-k1 e | 101.0 +- 1.0 (3) | {control_scores + 1.5:.1f} +- 1.0 (3) | 301.0 +- 1.0 (3) | 100.0 / " \
+           f"{control_scores + 0.5:.1f} / 300.0 |" in text

@@ -26,7 +26,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 @pytest.mark.parametrize("name", ["Communication", "soft_update", "evaluate", "main"])
 def test_pieces_in_both_files_are_the_same_code(name):
     b3c, omiga = (inspect.getsource(getattr(module, name)) for module in (b3c_coda, omiga_coda))
-    assert b3c.replace('"b3c"', '"omiga"') == omiga  # main() differs in its run names' prefix alone
+    assert b3c == omiga
 
 
 @pytest.mark.parametrize("module", [b3c_coda, omiga_coda], ids=["b3c", "omiga"])
@@ -231,8 +231,8 @@ def test_the_control_hears_no_other_agent(module):
         written_out, weights = messages.attend(actor.comm, *messages.own_messages(actor.comm, e))
         torch.testing.assert_close(written_out, actor.comm(e))
         assert torch.equal(weights == 1, torch.eye(4, dtype=torch.bool).expand(5, -1, -1)) == self_only
-    prefix = module.SCRIPT.removesuffix("_coda.py")
     args = module.Args(task="hc-k1", dataset="e-m2", self_only=True, seed=2)
-    assert record.default_run_name(prefix, args) == f"{prefix}_coda_self__hc-k1__e-m2__2"
+    prefix = module.SCRIPT.removesuffix("_coda.py")
+    assert record.default_run_name(module.SCRIPT, args) == f"{prefix}_coda_self__hc-k1__e-m2__2"
     with pytest.raises(SystemExit, match="--self-only --no-comm"):
         record.check_arguments(module.Args(task="hc-k1", dataset="e-m2", self_only=True, comm=False), [])

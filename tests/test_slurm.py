@@ -14,7 +14,8 @@ import time
 
 import pytest
 
-import sweep
+import suites
+
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CLUSTER = os.path.join(ROOT, "tests", "slurm_cluster.sh")
@@ -38,7 +39,7 @@ def slurm(tmp_path):
 
 
 def sweep_command(workdir, dataset, seeds=("0",), variants=("comm", "no-comm")):
-    return [sys.executable, os.path.join(ROOT, "sweep.py"), "--tasks", "pp-0.5", "--datasets", dataset,
+    return [sys.executable, os.path.join(ROOT, "study", "sweep.py"), "--tasks", "pp-0.5", "--datasets", dataset,
             "--variants", *variants, "--seeds", *seeds, "--iterations", str(ITERATIONS), "--eval-every",
             str(EVAL_EVERY), "--eval-episodes", "2", "--launcher", "slurm", "--slurm-time", "10",
             "--slurm-poll", "1", "--slurm-grace", "10",  # a local file system: results appear at once
@@ -107,7 +108,7 @@ def test_a_sweep_on_a_one_node_slurm(slurm, tiny_pp, tmp_path):
     # the uninterrupted run, beside the rerun that resumes the cancelled one
     reference = tmp_path / "reference"
     reference.mkdir()
-    spec = sweep.Spec("b3c", False, "pp-0.5", tiny_pp, 0)
+    spec = suites.Spec("b3c", False, "pp-0.5", tiny_pp, 0)
     straight = subprocess.Popen(spec.command(ITERATIONS, EVAL_EVERY, eval_episodes=2), cwd=reference,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     rerun = subprocess.run(sweep_command(workdir, tiny_pp), cwd=outside, env=env, capture_output=True, text=True,

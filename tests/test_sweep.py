@@ -9,13 +9,16 @@ import sys
 import pytest
 import torch
 
-import sweep
 from conftest import run_warm
+
+import runs
+import suites
+import sweep
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def train(spec: sweep.Spec, iterations: int, eval_every: int, cwd):
+def train(spec: suites.Spec, iterations: int, eval_every: int, cwd):
     """The run's training command as the sweep gives it, in a warm child (conftest.run_warm)."""
     _, script, *argv = spec.command(iterations, eval_every, eval_episodes=2)
     ((code, _, err),) = run_warm(os.path.basename(script), [[argv, None]], cwd)
@@ -26,39 +29,39 @@ def test_every_suite_compares_like_with_like():
     """Every run name is unique, and every case of every suite runs both variants on the same seeds."""
     # a rerun pairs with the committed runs (the next test); a control or a one-variant study, with committed runs
     with_committed = {"reruns", "b3c-control", "control-1e6", "b3c-full-control", "b3c-own-alpha"}
-    for name in set(sweep.SUITES) - with_committed:
-        specs = sweep.suite(name)
+    for name in set(suites.SUITES) - with_committed:
+        specs = suites.suite(name)
         assert len({s.name for s in specs}) == len(specs), name
         variants = {}
         for s in specs:
             variants.setdefault((s.algorithm, s.task, s.dataset, s.alpha, s.obs_convention, s.iterations), set()).add(
                 (s.comm, s.seed)
             )
-        for case, runs in variants.items():
-            seeds = {seed for _, seed in runs}
-            assert runs == {(comm, seed) for comm in (True, False) for seed in seeds}, (name, case)
-    names = {s.name for s in sweep.suite("tier1") + sweep.suite("tier2") + sweep.suite("tier3")}
+        for case, ran in variants.items():
+            seeds = {seed for _, seed in ran}
+            assert ran == {(comm, seed) for comm in (True, False) for seed in seeds}, (name, case)
+    names = {s.name for s in suites.suite("tier1") + suites.suite("tier2") + suites.suite("tier3")}
     assert "b3c__hc-k1__m2__0__alpha8.0" in names and "b3c__hc-k1__m2__0" in names  # Table 2's alpha: no suffix
-    pp = next(s for s in sweep.suite("tier2") if s.task == "pp-0.5")
+    pp = next(s for s in suites.suite("tier2") if s.task == "pp-0.5")
     assert "--time-limits-terminal" in pp.command(100, 10)  # the paper's convention on predator-prey
-    control = sweep.suite("b3c-control")
-    assert {(s.task, s.dataset) for s in control} == set(sweep.CONTROL_CASES)
+    control = suites.suite("b3c-control")
+    assert {(s.task, s.dataset) for s in control} == set(suites.CONTROL_CASES)
     assert {s.seed for s in control if s.self_only} == {0, 1, 2} and all(s.comm for s in control if s.self_only)
     assert control[0].name == "b3c_coda_self__hc-k1__e__0" and "--self-only" in control[0].command(100, 10)
     assert {s.name for s in control if s.rerun} == {f"{v}__{t}__{d}__0__rerun" for v in ("b3c", "b3c_coda")
-                                                    for t, d in sweep.CONTROL_CASES}  # seed 0: a same-rollout triple
+                                                    for t, d in suites.CONTROL_CASES}  # seed 0: a same-rollout triple
     with pytest.raises(ValueError, match="unknown suite 'tier9'"):
-        sweep.suite("tier9")
+        suites.suite("tier9")
     import b3c_coda
 
-    for (task, dataset), alpha in sweep.TIER_3_TABLE_2_ALPHA.items():  # the copy results.py reads without torch
+    for (task, dataset), alpha in suites.TIER_3_TABLE_2_ALPHA.items():  # the copy results.py reads without torch
         assert b3c_coda.paper_alpha_m(task, dataset)[0] == alpha
 
 
 def test_reruns_repeat_committed_coda_runs_and_are_recorded_apart(tmp_path):
-    committed = {s.name: s for name in ("tier1", "tier2", "tier3") for s in sweep.suite(name)}
-    committed["omiga_coda__hc-k1__e__0"] = sweep.Spec("omiga", True, "hc-k1", "e", 0)
-    reruns = sweep.suite("reruns")
+    committed = {s.name: s for name in ("tier1", "tier2", "tier3") for s in suites.suite(name)}
+    committed["omiga_coda__hc-k1__e__0"] = suites.Spec("omiga", True, "hc-k1", "e", 0)
+    reruns = suites.suite("reruns")
     assert len({s.name for s in reruns}) == len(reruns) == 10
     for spec in reruns:
         original = committed[spec.name.removesuffix("__rerun")]
@@ -69,39 +72,37 @@ def test_reruns_repeat_committed_coda_runs_and_are_recorded_apart(tmp_path):
 
 
 def test_the_study_suites_cover_the_cases_the_paper_claims_about():
-    import results
-
-    full = {case for case in results.PAPER_TABLE_1 if case[0] in results.FULLY_OBSERVABLE}
-    partial = {case for case in results.PAPER_TABLE_1 if case[0] not in results.FULLY_OBSERVABLE + ("pp-0.5",)}
-    omiga = {(s.task, s.dataset) for s in sweep.suite("omiga-full") + sweep.suite("tier2") if s.algorithm == "omiga"}
+    full = {case for case in runs.PAPER_TABLE_1 if case[0] in runs.FULLY_OBSERVABLE}
+    partial = {case for case in runs.PAPER_TABLE_1 if case[0] not in runs.FULLY_OBSERVABLE + ("pp-0.5",)}
+    omiga = {(s.task, s.dataset) for s in suites.suite("omiga-full") + suites.suite("tier2") if s.algorithm == "omiga"}
     assert omiga == full  # with tier 2's hop mr, every fully observable case of Table 1
     seeds = {}
-    for s in sweep.suite("omiga-full") + sweep.suite("omiga-full-seeds") + sweep.suite("tier2"):
+    for s in suites.suite("omiga-full") + suites.suite("omiga-full-seeds") + suites.suite("tier2"):
         if s.algorithm == "omiga":
             seeds.setdefault((s.task, s.dataset), set()).add(s.seed)
     assert seeds == {case: {0, 1, 2} for case in full}  # the paper's three seeds on every case of the OMIGA claims
     b3c = {
         (s.task, s.dataset)
         for name in ("tier1", "tier2", "tier3", "b3c-partial")
-        for s in sweep.suite(name)
-        if s.algorithm == "b3c" and s.task not in results.FULLY_OBSERVABLE + ("pp-0.5",)
+        for s in suites.suite(name)
+        if s.algorithm == "b3c" and s.task not in runs.FULLY_OBSERVABLE + ("pp-0.5",)
     }
     assert b3c == partial  # every partially observable MuJoCo case of Table 1
     # every cell of Table 1, at the protocol's settings: both algorithms, both variants, the paper's three seeds
     cells = {
         (s.algorithm, s.comm, s.task, s.dataset, s.seed)
-        for name in sweep.SUITES
-        for s in sweep.suite(name)
+        for name in suites.SUITES
+        for s in suites.suite(name)
         if not s.rerun and s.alpha is None and s.obs_convention == "raw" and s.iterations is None
     }
     assert cells == {
         (a, comm, t, d, seed)
-        for t, d in results.PAPER_TABLE_1
+        for t, d in runs.PAPER_TABLE_1
         for a in ("b3c", "omiga")
         for comm in (True, False)
         for seed in (0, 1, 2)
     }
-    long = sweep.suite("headline-1e6")
+    long = suites.suite("headline-1e6")
     assert [s.name for s in long] == [
         "b3c_coda__hc-k1__e-m2__0__iterations1000000",
         "b3c__hc-k1__e-m2__0__iterations1000000",
@@ -128,7 +129,7 @@ def sweep_args(tmp_path, dataset, task="hc-k1", **kw):
 
 def test_local_sweep_collects_skips_and_resumes(tiny_pp, tmp_path, capsys):
     # an unfinished run with a checkpoint at 20 iterations: the sweep resumes it
-    spec = sweep.Spec("b3c", False, "pp-0.5", tiny_pp, 0)
+    spec = suites.Spec("b3c", False, "pp-0.5", tiny_pp, 0)
     train(spec, 20, 20, tmp_path)
     assert sweep.main(sweep_args(tmp_path, tiny_pp, task="pp-0.5")) == 0
     out = capsys.readouterr().out
@@ -170,7 +171,7 @@ def test_submitit_local_executor_runs_the_same_grid(tiny_pp, tmp_path):
     result = subprocess.run(
         [
             sys.executable,
-            os.path.join(ROOT, "sweep.py"),
+            os.path.join(ROOT, "study", "sweep.py"),
             "--tasks",
             "pp-0.5",
             "--datasets",
@@ -206,7 +207,7 @@ def test_dry_run_lists_states(tmp_path):
     result = subprocess.run(
         [
             sys.executable,
-            os.path.join(ROOT, "sweep.py"),
+            os.path.join(ROOT, "study", "sweep.py"),
             "--suite",
             "tier2",
             "--dry-run",
@@ -234,7 +235,7 @@ def test_only_picks_runs_of_the_grid_in_its_order_and_names_the_grid_on_a_wrong_
 def test_a_parked_run_resumes_on_a_fresh_workdir(tiny_pp, tmp_path, capsys):
     """--park copies an unfinished run's checkpoint and record to results/<run>/in_progress/; a sweep whose runs/
     folder is gone (another machine) resumes from there and gives the record of a run never stopped."""
-    spec = sweep.Spec("b3c", False, "pp-0.5", tiny_pp, 0)
+    spec = suites.Spec("b3c", False, "pp-0.5", tiny_pp, 0)
     first, second, results_dir = tmp_path / "first", tmp_path / "second", tmp_path / "results"
     first.mkdir()
     train(spec, 20, 20, first)
