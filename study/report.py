@@ -15,6 +15,7 @@ computes the claims and their verdicts, tables.py and figures.py draw them.
 import os
 from dataclasses import dataclass
 
+import prose
 from claims import alpha_sweep, claims, control_estimates, cv_and_gain, improvements, rank_correlation
 from figures import figure_3, figure_4, figure_5, learning_curves, long_runs_section
 from runs import RESULTS, by_case, read_parked, read_reruns, read_runs
@@ -146,3 +147,6 @@ if __name__ == "__main__":
         f"wrote RESULTS.md, the results blocks of README.md, {' and '.join(DOCS_PAGES.values())}, and "
         f"{os.path.join(RESULTS, 'figures')}/"
     )
+    stale = prose.check()  # the hand-written analysis: every number it states about our runs, against results/
+    if stale:
+        print(f"{len(stale)} numbers of results/analysis.md no longer hold (edit those sentences):", *stale, sep="\n")

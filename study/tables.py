@@ -20,6 +20,10 @@ def protocol() -> str:
   Normalised score: the score divided by the dataset's mean episode return (the paper's Fig. 4).
 - **Hyperparameters:** the paper's Table 2 alpha and M for both variants (`--no-comm` included), OMIGA
   alpha 10; seeds 0, 1, 2; every other setting at the scripts' defaults.
+- **The paper's B3C column** is not a run of the paper's: it copies FACMAC+B3C's scores from Kim & Sycara
+  (2025), made with B3C's own settings and code (whose README and run script use alpha 1 on every task). Our
+  B3C runs at Table 2's alpha, B3C+CODA's, so that within our study the two differ only in communication; our
+  B3C and the paper's are different settings (on HalfCheetah, alpha 16 against B3C's own).
 - **Conventions:** TD targets bootstrap through time limits, except on predator-prey, which runs with
   the paper's convention (`--time-limits-terminal`); fully observable tasks give every agent the raw
   state (`--obs-convention raw`), except where a row says otherwise.
@@ -121,7 +125,9 @@ def gains_beside_the_papers(table: dict) -> str:
         "",
         "Per case under partial observability, B3C+CODA's gain over B3C (mean over seeds; ours at 1e5 iterations on "
         "our datasets, the paper's at 1e6 on its own), and B3C's score over the dataset's mean return (below 1: "
-        "the baseline falls below the data, where the paper places communication's largest gains):",
+        "the baseline falls below the data, where the paper places communication's largest gains). The paper's B3C "
+        "is Kim & Sycara's (2025), run at B3C's own settings; ours runs at Table 2's alpha, as B3C+CODA does, so the "
+        "paper's gain compares two settings, not communication alone:",
         "",
         "| case | seeds | our gain | the paper's gain | our B3C / dataset mean |",
         "|---|---|---|---|---|",
@@ -505,6 +511,8 @@ def readme_table(table: dict, improvement: dict) -> str:
             ours = fmt([r.score for r in columns[column]]) if column.removesuffix("_coda") in paired else "-"
             cells.append(f"{ours} / {paper[COLUMNS.index(column)][0]:.1f}" if paper else ours)
         lines.append(f"| {task} {dataset} | " + " | ".join(cells) + " |")
+    lines += ["", "The paper's B3C column is Kim & Sycara's (2025), run at B3C's own settings; ours runs at Table 2's "
+              "alpha, the one B3C+CODA uses ([RESULTS.md](RESULTS.md#protocol))."]
     e = improvement.get(("partial", "b3c"))
     if e:
         lines += [

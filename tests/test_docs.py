@@ -65,25 +65,3 @@ def test_the_hyperparameter_page_is_table_2_as_the_code_applies_it():
     for module, names in ((b3c_coda, ("beta", "mixer-embed")), (omiga_coda, ("alpha", "action-eps", "mixer-hidden"))):
         for name in names:
             assert float(defaults[name]) == float(getattr(module.Args(), name.replace("-", "_"))), name
-
-
-def test_the_analysis_cites_the_papers_table_1_in_its_column_order():
-    """Each entry's "the paper: B3C x +- s, B3C+CODA y +- t" is the paper's value for that algorithm: its Table 1
-    lists OMIGA, B3C, OMIGA+CODA, B3C+CODA, so reading the columns in another order swaps a baseline's value."""
-    import runs
-
-    entry = re.compile(
-        r"^- \*\*([\w.-]+) ([\w-]+), (B3C|OMIGA)\*\* \([^;]*; the paper: (?:B3C|OMIGA) ([\d.]+) \+- "
-        r"([\d.]+),\s+(?:B3C|OMIGA)\+CODA ([\d.]+) \+- ([\d.]+)",
-        re.M,
-    )
-    with open(os.path.join(ROOT, "results", "analysis.md")) as f:
-        cited = entry.findall(f.read())
-    wrong = []
-    for task, dataset, family, *values in cited:
-        family = family.lower()
-        paper = runs.PAPER_TABLE_1[(task, dataset)]
-        expected = [*paper[runs.COLUMNS.index(family)], *paper[runs.COLUMNS.index(family + "_coda")]]
-        if [float(v) for v in values] != expected:
-            wrong.append(f"{task} {dataset}, {family}: cites {values}, the paper's table has {expected}")
-    assert len(cited) >= 25 and not wrong, "\n".join(wrong)

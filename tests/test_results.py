@@ -431,7 +431,7 @@ def test_a_copy_is_read_as_its_own_algorithm_and_a_non_script_is_refused(tmp_pat
 
 
 def test_the_readme_results_table_is_what_results_holds():
-    """The README's results block is results.py's, from the committed results/ (the table; its last line, the
+    """The README's results block is study/report.py's, from the committed results/ (the table; its last line, the
     probability of improvement, needs the bootstrap and is checked by the report's own test)."""
     table = runs.by_case(runs.read_runs())
     with open(os.path.join(os.path.dirname(runs.RESULTS), "README.md")) as f:

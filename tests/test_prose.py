@@ -1,0 +1,47 @@
+"""The study's prose (results/analysis.md) states no number about our runs that results/ does not give."""
+
+import csv
+import os
+import shutil
+
+import prose
+from conftest import ROOT
+
+
+def test_every_number_of_the_analysis_holds_against_the_committed_runs():
+    assert prose.check() == []
+
+
+def test_a_changed_score_names_the_sentence_that_no_longer_holds(tmp_path):
+    results = tmp_path / "results"
+    shutil.copytree(os.path.join(ROOT, "results"), results, ignore=shutil.ignore_patterns("*.pt", "figures"))
+    metrics = results / "b3c_coda__hc__mr__1" / "metrics.csv"
+    with open(metrics, newline="") as f:
+        rows = list(csv.DictReader(f))
+    rows[-1]["eval_return_mean"] = str(float(rows[-1]["eval_return_mean"]) + 30.0)  # the score moves by +10
+    with open(metrics, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+    problems = prose.check(prose.ANALYSIS, str(results))
+
+    assert len(problems) == 1, problems
+    assert "B3C+CODA ends at 3012.7 and 2978.7." in problems[0]
+    assert "it says 2978.7, results/ give 2988.7 (<!-- score b3c_coda__hc__mr__1 -->)" in problems[0]
+    assert problems[0].startswith("results/analysis.md:")
+
+
+def test_a_number_without_a_tag_or_with_a_wrong_one_is_named(tmp_path):
+    page = tmp_path / "page.md"
+    page.write_text("On hc `mr` B3C ends at -285.4, two seeds.\n\n"
+                    "B3C+CODA ends at 3012.7<!-- score b3c_coda__hc__mr__0 -->, "
+                    "B3C at 1.0<!-- score no_such_run -->.\n\n"
+                    "Its dataset's mean is 179.2<!-- data b3c__hc__mr__0 return_mean --> (`--alpha 16.0`, "
+                    "[docs](docs/x.1.md)); the paper's B3C scores 4602.6<!-- paper b3c hc mr -->.\n")
+
+    problems = prose.check(str(page), os.path.join(ROOT, "results"))
+
+    assert len(problems) == 2, problems
+    assert "-285.4 has no tag" in problems[0] and "B3C ends at -285.4, two seeds." in problems[0]
+    assert "<!-- score no_such_run --> cannot be read" in problems[1]
