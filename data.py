@@ -138,6 +138,8 @@ def rollout(task: str, policy_paths: list[str], episodes: int, seed: int, progre
             return _rollout(task, policy_paths, episodes, seed, num_envs, progress)
     finally:
         torch.set_num_threads(threads)
+        if progress:  # end the progress line, however the rollout ended (Ctrl-C included)
+            print(file=sys.stderr)
 
 
 def _rollout(task, policy_paths, episodes, seed, num_envs, progress) -> Dataset:
@@ -182,8 +184,6 @@ def _rollout(task, policy_paths, episodes, seed, num_envs, progress) -> Dataset:
         env.close()
         steps = {k: v[:t].swapaxes(0, 1) for k, v in steps.items()}  # (E, T, ...) views
         parts += [_episode_rows(steps, finals, e) for e in range(E)]
-    if progress:
-        print(file=sys.stderr)
     return concatenate(parts, {"task": task, "policies": [os.path.basename(p) for p in policy_paths],
                                "episodes": int(episodes), "seed": int(seed)})
 
