@@ -535,7 +535,9 @@ iterations is the network's; if it scores as B3C does, the gain is the messages'
 committed seed-0 runs of these cases saw another CPU's rollout, so seed 0 of B3C and B3C+CODA is trained again
 beside the control, as `__rerun`; `-` until all three are there); how many of the case's B3C+CODA actors rely on the
 others' messages by the ablation's rule (the table above); and what the probe finds (agents whose message adds,
-beyond their own encoding, more than the control without communication does).
+beyond their own encoding, more than the control without communication does). Below the partially observable
+block, any other case where the control has run (on fully observable hc `mr`, `b3c-full-control`: there the
+others' messages can carry nothing an agent does not observe).
 
 
 """
@@ -551,7 +553,10 @@ def control_table(table: dict, runs: list[Run], reruns: list[Run]) -> str:
     lines = ["| case | B3C | control | B3C+CODA | seed 0 on one rollout: B3C / control / B3C+CODA | B3C+CODA actors "
              "relying on the others' messages | probe: agents beyond the control's bar |",
              "|---|---|---|---|---|---|---|"]
-    for task, dataset in suites.CONTROL_CASES:
+    beyond = sorted({(t, d) for f, t, d, setting in table
+                     if f == "b3c" and not setting and table[(f, t, d, "")].get(CONTROL)
+                     and (t, d) not in suites.CONTROL_CASES}, key=lambda case: row_key(*case))
+    for task, dataset in suites.CONTROL_CASES + beyond:  # the partially observable block, then any other case run
         columns = table.get(("b3c", task, dataset, ""), {})
         base, control, coda = (columns.get(c, []) for c in ("b3c", CONTROL, "b3c_coda"))
         triple = "-"
@@ -565,6 +570,8 @@ def control_table(table: dict, runs: list[Run], reruns: list[Run]) -> str:
         judged = [verdict[r.name] for r in coda_actors if r.args["task"] == task and r.args["dataset"] == dataset
                   and verdict[r.name] != "-"]
         relies = f"{sum(v.startswith('yes') for v in judged)} of {len(judged)}" if judged else "-"
+        if task in FULLY_OBSERVABLE:
+            relies = "- (full observability: a control of the ablation)"
         probe = [f"{sum(a['beyond_lo'] > bars[task] for a in r.probe['agents'])} of {len(r.probe['agents'])}"
                  for r in probed if r.column == "b3c_coda" and r.args["task"] == task and r.args["dataset"] == dataset
                  and task in bars]
