@@ -150,10 +150,10 @@ class Communication(nn.Module):
         B, N, d_k = c.shape
         q_k_v = self.query_key_value(c).view(B, N, 3, self.heads, d_k // self.heads)
         q, k, v = q_k_v.permute(2, 0, 3, 1, 4)  # each (B, heads, N, d_k / heads)
-        # the control's mask keeps only the diagonal: nothing of another agent reaches agent i (its weight on c^i is 1)
+        # Eq. 5: softmax(Q K^T / sqrt(d_k)) V over the agents (with --heads > 1, each head scaled by sqrt(d_k / heads)).
+        # The control's mask keeps only the diagonal: agent i's weight on its own c^i is 1, on every other agent's 0.
         only_own = torch.eye(N, dtype=torch.bool, device=c.device) if self.self_only else None
-        attended = F.scaled_dot_product_attention(q, k, v, attn_mask=only_own)  # Eq. 5, each head scaled by
-        # sqrt(d_k / heads): softmax(Q K^T / sqrt(d_k)) V with one head
+        attended = F.scaled_dot_product_attention(q, k, v, attn_mask=only_own)
         return self.norm(c + attended.transpose(1, 2).reshape(B, N, d_k))  # residual connection and layer norm
 
 
