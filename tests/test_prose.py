@@ -26,10 +26,10 @@ def test_a_changed_score_names_the_sentence_that_no_longer_holds(tmp_path):
 
     problems = prose.check(prose.ANALYSIS, str(results))
 
-    assert len(problems) == 1, problems
-    assert "B3C+CODA ends at 3012.7 and 2978.7." in problems[0]
-    assert "it says 2978.7, results/ give 2988.7 (<!-- score b3c_coda__hc__mr__1 -->)" in problems[0]
-    assert problems[0].startswith("results/analysis.md:")
+    assert problems and all("it says 2978.7, results/ give 2988.7 (<!-- score b3c_coda__hc__mr__1 -->)" in p
+                            for p in problems), problems  # every sentence that cites that score, and only those
+    (named,) = [p for p in problems if "B3C+CODA ends at 3012.7 and 2978.7." in p]
+    assert named.startswith("results/analysis.md:")
 
 
 def test_a_number_without_a_tag_or_with_a_wrong_one_is_named(tmp_path):
