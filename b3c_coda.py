@@ -324,14 +324,17 @@ def official_mixer_input(obs: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(obs[:, 0])
 
 
-def evaluate(actor, task, episodes, seed, device, obs_convention="raw", frames=None):
-    """Mean and std of the deterministic return over `episodes` episodes run in parallel; one forward pass per
-    step for all environments and agents, messages exchanged every step. The environments are seeded apart from
-    every dataset rollout (envs.evaluation_seed). `obs_convention`: the one the actor was trained in. A list as
-    `frames` receives the RGB frames of the first episode."""
+def evaluate(actor, task, episodes, seed, device, obs_convention="raw", frames=None, gamma=0.99):
+    """Mean and std of the deterministic return over `episodes` episodes run in parallel, and the mean over every
+    step they ran of the discounted return-to-go G_t = sum_k gamma^k r_{t+k}, the value that the critic's Q
+    estimates (cut short in an episode's last steps by its time limit). One forward pass per step for all
+    environments and agents, messages exchanged every step. The environments are seeded apart from every dataset
+    rollout (envs.evaluation_seed). `obs_convention`: the one the actor was trained in. A list as `frames`
+    receives the RGB frames of the first episode."""
     env = envs.make(task, episodes, seed=envs.evaluation_seed(seed), render=frames is not None)
     obs, state = env.reset()
     returns, done = np.zeros(episodes), np.zeros(episodes, bool)
+    rewards, running = [], []  # each step's rewards, and which episodes ran it
     if frames is not None:
         frames.append(env.render())
     while not done.all():
@@ -343,9 +346,15 @@ def evaluate(actor, task, episodes, seed, device, obs_convention="raw", frames=N
         if frames is not None and not (done[0] or terminated[0] or truncated[0]):  # at its end it restarts
             frames.append(env.render())
         returns += reward * ~done
+        rewards.append(reward * ~done)
+        running.append(~done)
         done |= terminated | truncated
     env.close()
-    return float(returns.mean()), float(returns.std())
+    to_go, values = np.zeros(episodes), []
+    for reward, ran in zip(reversed(rewards), reversed(running)):
+        to_go = reward + gamma * to_go  # G_t = r_t + gamma G_{t+1}, from the last step back
+        values.append(to_go[ran])
+    return float(returns.mean()), float(returns.std()), float(np.concatenate(values).mean())
 
 
 def main(args: Args):
@@ -382,7 +391,8 @@ def main(args: Args):
         evaluation = frames = None
         if run.evaluates(iteration):
             frames = [] if args.capture_video and iteration == args.iterations else None
-            evaluation = evaluate(learner.actor, args.task, episodes, args.seed, device, obs_convention, frames)
+            evaluation = evaluate(learner.actor, args.task, episodes, args.seed, device, obs_convention, frames,
+                                  gamma=args.gamma)
         run.log(iteration, evaluation, frames)  # metrics.csv, TensorBoard, W&B, model.pt, checkpoint.pt
     run.finish()
 

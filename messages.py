@@ -167,10 +167,12 @@ def replace_received_messages(actor, messages: str, generator: torch.Generator):
 
 
 def evaluate(module, actor, saved: dict, episodes: int, seed: int, device, messages: str = "own", frames=None):
-    """The training script's evaluate() of the actor, with what the agents hear replaced as `messages` says."""
+    """The training script's evaluate() of the actor, with what the agents hear replaced as `messages` says: the
+    return's mean and std."""
     hook = replace_received_messages(actor, messages, torch.Generator(device).manual_seed(seed))
     try:
-        return module.evaluate(actor, saved["args"]["task"], episodes, seed, device, saved["obs_convention"], frames)
+        return module.evaluate(actor, saved["args"]["task"], episodes, seed, device, saved["obs_convention"],
+                               frames)[:2]
     finally:
         if hook is not None:
             hook.remove()

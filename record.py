@@ -164,7 +164,7 @@ class Run:
         self.learner, self.buffer, self.model = learner, buffer, model
         self.dataset_card = dataset_card
         header = ["iteration", "seconds", *learner.metrics, "eval_return_mean", "eval_return_std",
-                  "normalized_score", "iterations_per_second"]
+                  "normalized_score", "eval_discounted_return", "iterations_per_second"]
         self.rows, seconds_before = [header], 0.0
         if self.checkpoint is not None:
             if self.checkpoint["dataset"] != dataset_card:
@@ -239,13 +239,14 @@ class Run:
     def evaluates(self, iteration: int) -> bool:
         return iteration % self.args.eval_every == 0 or iteration == self.args.iterations
 
-    def log(self, iteration: int, evaluation: tuple[float, float] | None, frames: list | None = None):
-        """Write the row add() opened: metrics.csv, TensorBoard, W&B, model.pt (at evaluations), checkpoint.pt."""
+    def log(self, iteration: int, evaluation: tuple[float, float, float] | None, frames: list | None = None):
+        """Write the row add() opened: metrics.csv, TensorBoard, W&B, model.pt (at evaluations), checkpoint.pt.
+        `evaluation`: evaluate()'s return mean and std and its mean discounted return-to-go."""
         means, speed, now = self.means, self.speed, time.time()
-        scores = ["", "", ""]
+        scores = ["", "", "", ""]
         if evaluation is not None:
-            mean, std = evaluation
-            scores = [mean, std, mean / self.buffer.return_mean]  # normalised score: return / dataset mean return
+            mean, std, discounted = evaluation
+            scores = [mean, std, mean / self.buffer.return_mean, discounted]  # normalised: / dataset mean return
             print(f"iteration {iteration:>8,}  eval return {mean:.1f} +- {std:.1f}  normalised score "
                   f"{scores[2]:.3f}", flush=True)
         if frames:
@@ -256,7 +257,8 @@ class Run:
         scalars = {f"{'losses' if k.endswith('_loss') else 'values'}/{k}": means[k] for k in self.learner.metrics}
         scalars["charts/SPS"] = speed
         if evaluation is not None:
-            scalars |= {"eval/return": scores[0], "eval/normalized_score": scores[2]}
+            scalars |= {"eval/return": scores[0], "eval/normalized_score": scores[2],
+                        "eval/discounted_return": scores[3]}  # beside values/q_*: how far the critic overestimates
         for tag, value in scalars.items():
             self.writer.add_scalar(tag, value, iteration)
         self.writer.flush()  # before the checkpoint: a resume never loses an event of a row it keeps
@@ -488,6 +490,9 @@ def log_rows_up_to(path: str, header: list[str], last: int) -> list[list]:
     """On resume, the rows of metrics.csv up to the checkpoint's iteration (those after it are written again)."""
     with open(path, newline="") as f:
         rows = list(csv.reader(f))
+    if rows and rows[0] == [column for column in header if column != "eval_discounted_return"]:
+        at = header.index("eval_discounted_return")  # a run started before the column: its rows get it empty
+        rows = [header] + [row[:at] + [""] + row[at:] for row in rows[1:]]
     if not rows or rows[0] != header:
         raise SystemExit(f"--resume: {path} does not start with the header {','.join(header)}")
     return rows[:1] + [row for row in rows[1:] if int(row[0]) <= last]

@@ -152,6 +152,7 @@ def long_runs_section(table: dict, runs: list[Run], reruns: list[Run], figures: 
     paragraphs += [
         f"{'; '.join(styles).capitalize()}; a paler line is a rerun.",
         f"![1e6 runs]({save(fig, 'long_runs.png', figures)})",
+        *critic_values(long_runs, figures, plt),
         "The CPU each ran on rolled out the dataset it trained on (an Intel Xeon's rollout differs from "
         "an AMD EPYC's, [docs/datasets.md](docs/datasets.md)), so only runs with the same dataset mean "
         "compare as a pair:",
@@ -159,6 +160,37 @@ def long_runs_section(table: dict, runs: list[Run], reruns: list[Run], figures: 
         "|---|---|---|---|\n" + "\n".join(rows),
     ]
     return "\n\n".join(paragraphs) + "\n"
+
+
+def critic_values(long_runs: list, figures: str, plt) -> list[str]:
+    """The 1e6 B3C runs' critic against what it estimates: Q_tot of the policy's and the data's actions (the
+    logged means over each row's batches) and the discounted return-to-go of the evaluation episodes, where the
+    run logged it (runs begun before the column have none)."""
+    long_runs = [(r, rerun) for r, rerun in long_runs if r.critic]
+    if not long_runs:
+        return []
+    cases = sorted({r.case for r, _ in long_runs})
+    fig, axes = plt.subplots(1, len(cases), figsize=(6.5 * len(cases), 4.4), squeeze=False)
+    for ax, case in zip(axes.flat, cases):
+        for run, rerun in (pair for pair in long_runs if pair[0].case == case):
+            iteration, q_data, q_policy, discounted = zip(*run.critic)
+            style = {"color": colour(run.column), "alpha": 0.5 if rerun else 1.0}
+            name = f"{LABELS[run.column]}{' rerun' if rerun else ''}"
+            ax.plot(iteration, q_policy, "-", label=f"{name}: Q of the policy's actions", **style)
+            ax.plot(iteration, q_data, "--", label=f"{name}: Q of the data's actions", **style)
+            returned = [(x, g) for x, g in zip(iteration, discounted) if g is not None]
+            if returned:
+                ax.plot(*zip(*returned), "o", markersize=3, label=f"{name}: discounted return", **style)
+        ax.set(title=" ".join((LABELS[case[0]], case[1], case[2])), xlabel="iteration", ylabel="Q_tot")
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=2)
+    fig.tight_layout()
+    return [
+        "The critic of each 1e6 B3C run: Q_tot of the policy's actions (solid) and of the data's (dashed), the mean "
+        "over each logged row's batches, and, where the run logged it, the discounted return-to-go that the policy "
+        "earned over its evaluation episodes' steps (dots), which the policy's Q estimates; a Q that climbs far "
+        "above it is the critic overestimating.",
+        f"![the critic of the 1e6 runs]({save(fig, 'long_runs_critic.png', figures)})",
+    ]
 
 
 def figure_3(alpha_runs: dict, figures: str, plt) -> str:

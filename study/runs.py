@@ -34,6 +34,7 @@ class Run:
     messages: dict  # messages.json ({} if absent)
     probe: dict = None  # probe.json (messages.py --probe; None if absent)
     noise_floor: dict = None  # noise_floor.json: the final actor's own return on evaluation seeds 1-3
+    critic: list = None  # B3C's (iteration, q_data, q_policy, evaluation's discounted return or None) of each row
 
     @property
     def args(self) -> dict:
@@ -152,6 +153,17 @@ def read_metrics(path: str, iterations: int, eval_every: int) -> list[tuple[int,
     return evaluations
 
 
+def read_critic_values(path: str) -> list | None:
+    """B3C's logged Q values (q_data, q_policy) of every row of a metrics.csv that read_metrics has checked, with
+    the evaluation's discounted return-to-go where the row has one; None for a learner that logs no Q."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows or "q_policy" not in rows[0]:
+        return None
+    return [(int(row["iteration"]), float(row["q_data"]), float(row["q_policy"]),
+             float(row["eval_discounted_return"]) if row.get("eval_discounted_return") else None) for row in rows]
+
+
 def read_run(folder: str) -> Run:
     """A run's record: run.json (what ran, with what), metrics.csv (checked), messages.json (a +CODA run's
     ablations)."""
@@ -180,7 +192,8 @@ def read_run(folder: str) -> Run:
     if os.path.exists(os.path.join(folder, "noise_floor.json")):
         with open(os.path.join(folder, "noise_floor.json")) as f:
             noise_floor = json.load(f)
-    return Run(os.path.basename(folder), record, evaluations, messages, probe, noise_floor)
+    critic = read_critic_values(os.path.join(folder, "metrics.csv"))
+    return Run(os.path.basename(folder), record, evaluations, messages, probe, noise_floor, critic)
 
 
 def read_runs(root: str = RESULTS) -> list[Run]:

@@ -302,6 +302,24 @@ def test_a_changed_argument_on_resume_is_refused_and_iterations_may_grow(tiny_pp
     ]
 
 
+def test_a_run_started_before_the_discounted_return_column_resumes_with_it_empty_in_earlier_rows(tiny_pp, tmp_path):
+    short = tiny(tiny_pp, "--run-name", "r")
+    short[short.index("--iterations") + 1] = "20"
+    assert run_warm("b3c_coda.py", [[short, None]], tmp_path)[0][0] == 0
+    path = tmp_path / "runs" / "r" / "metrics.csv"
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    at = rows[0].index("eval_discounted_return")
+    with open(path, "w", newline="") as f:  # the metrics.csv of a run parked before the column existed
+        csv.writer(f).writerows(row[:at] + row[at + 1:] for row in rows)
+    ((code, _, err),) = run_warm("b3c_coda.py", [[tiny(tiny_pp, "--run-name", "r", "--resume"), None]], tmp_path)
+    assert code == 0, err
+    with open(path, newline="") as f:
+        evaluated = {row["iteration"]: row["eval_discounted_return"] for row in csv.DictReader(f)
+                     if row["eval_return_mean"]}
+    assert evaluated["20"] == "" and np.isfinite(float(evaluated["40"])), evaluated  # 40: evaluated after the resume
+
+
 def test_a_resume_on_another_rollout_names_what_differs_the_cpus_and_the_way_on(tiny_pp, tmp_path):
     """As if the run had started on another CPU, whose rollout of the dataset had another mean."""
     short = tiny(tiny_pp, "--run-name", "r")

@@ -16,6 +16,7 @@ from conftest import run_warm, write_omiga
 
 import b3c_coda
 import data
+import envs
 import messages
 import omiga_coda
 import record
@@ -38,10 +39,10 @@ def test_500_iterations_on_expert_data_learn_to_run(expert_hck1, module, comm):
     args = module.Args(task="hc-k1", dataset=expert_hck1, comm=comm, hidden=64)
     buffer = data.ReplayBuffer(data.load("hc-k1", expert_hck1), seed=0)
     learner, _ = module.make_learner(args, 6, 4, 1, 17, torch.device("cpu"), buffer)
-    untrained, _ = module.evaluate(learner.actor, "hc-k1", 2, 0, torch.device("cpu"))
+    untrained, _, _ = module.evaluate(learner.actor, "hc-k1", 2, 0, torch.device("cpu"))
     for _ in range(500):
         learner.update(buffer.sample(128))
-    trained, _ = module.evaluate(learner.actor, "hc-k1", 2, 0, torch.device("cpu"))
+    trained, _, _ = module.evaluate(learner.actor, "hc-k1", 2, 0, torch.device("cpu"))
     assert trained > untrained + 0.25 * buffer.return_mean, (untrained, trained, buffer.return_mean)  # 0.25 x 3400
 
 
@@ -172,6 +173,33 @@ def test_capture_video_frames_make_an_mp4_that_reads_back(task, tmp_path):
     assert len({frame.tobytes() for frame in written}) > len(written) // 2  # the frames differ from one another
 
 
+@pytest.mark.parametrize("module", [b3c_coda, omiga_coda], ids=["b3c", "omiga"])
+def test_evaluation_gives_the_discounted_return_to_go(module, monkeypatch):
+    """evaluate()'s third value, logged beside the critic's Q: the mean over every step of G_t = sum_k gamma^k
+    r_{t+k}, written out here from the rewards the environment gave."""
+    make, rewards = envs.make, []
+
+    def recording(*args, **kwargs):
+        env = make(*args, **kwargs)
+        step = env.step
+
+        def recorded_step(action):
+            result = step(action)
+            rewards.append(result[2].copy())
+            return result
+
+        env.step = recorded_step
+        return env
+
+    monkeypatch.setattr(envs, "make", recording)
+    torch.manual_seed(0)
+    mean, _, discounted = module.evaluate(module.Actor(6, 4, 1, 16, comm=True), "hc-k1", 2, 0, torch.device("cpu"),
+                                          gamma=0.9)
+    r = np.array(rewards, dtype=np.float64)  # (1000, 2): no hc episode ends before its time limit
+    returns_to_go = [sum(0.9**k * r[t + k] for k in range(min(len(r) - t, 300))) for t in range(len(r))]
+    assert mean == pytest.approx(r.sum(0).mean()) and discounted == pytest.approx(np.mean(returns_to_go), rel=1e-6)
+
+
 def test_evaluation_records_the_first_episode_only():
     """Predator-prey episodes are 50 steps: the first frame and one after each of its 49 steps before the last,
     after which the environment restarts (its frames would belong to another episode)."""
@@ -200,8 +228,10 @@ def test_default_runs_are_unchanged_by_the_control(script, comm, tmp_path):
     with open(tmp_path / "runs" / "default" / "metrics.csv") as f:
         rows = [{k: v for k, v in row.items() if k not in ("seconds", "iterations_per_second")}
                 for row in csv.DictReader(f)]
+    assert all((row["eval_discounted_return"] != "") == (row["eval_return_mean"] != "") for row in rows)
     with open(os.path.join(GOLDEN, f"{script.removesuffix('.py')}_{comm.removeprefix('--')}.csv")) as f:
         before = list(csv.DictReader(f))
+    rows = [{k: v for k, v in row.items() if k != "eval_discounted_return"} for row in rows]  # a later column
     with open(os.path.join(GOLDEN, "machine.json")) as f:
         golden_machine = json.load(f)
     here = record.machine_and_code()
