@@ -126,10 +126,12 @@ def tensorboard_matches_metrics(run_dir):
             "eval_return_mean",
             "eval_return_std",
             "normalized_score",
+            "eval_discounted_return",
             "iterations_per_second",
         )
     }
-    tags |= {"eval_return_mean": "eval/return", "normalized_score": "eval/normalized_score"}
+    tags |= {"eval_return_mean": "eval/return", "normalized_score": "eval/normalized_score",
+             "eval_discounted_return": "eval/discounted_return"}
     for column, tag in tags.items():
         logged = [(e.step, e.value) for e in events.Scalars(tag)]
         expected = [(int(r["iteration"]), float(r[column])) for r in rows if r[column]]
