@@ -34,7 +34,7 @@ class Spec:
     obs_convention: str = "raw"
     iterations: int | None = None  # None: the sweep's --iterations and --eval-every
     eval_every: int | None = None
-    rerun: bool = False  # the same setting and seed as a committed run, recorded apart (results/reruns/)
+    rerun: int = 0  # the n-th training again of a committed run's setting and seed, recorded apart (results/reruns/)
     dataset_episodes: int | None = None  # None: the scripts' 1000 episodes per rolled-out dataset
     self_only: bool = False  # the control (--self-only): the CODA actor, each agent attending only to itself
 
@@ -50,7 +50,7 @@ class Spec:
             name += f"__iterations{self.iterations}"
         if self.dataset_episodes is not None:  # a smaller dataset never passes for the full one
             name += f"__episodes{self.dataset_episodes}"
-        return name + ("__rerun" if self.rerun else "")
+        return name + {0: "", 1: "__rerun"}.get(self.rerun, f"__rerun{self.rerun}")
 
     def record(self, results_dir: str) -> str:
         """Where the run's record goes: results/<run>/, or results/reruns/<run>/ for a rerun."""
@@ -238,7 +238,7 @@ def suite(name: str) -> list[Spec]:
             Spec("b3c", comm, "hc-k1", "e-m2", 0, iterations=1_000_000, eval_every=50_000) for comm in (True, False)
         ]
         # B3C+CODA again, on the rollout B3C trained on where another CPU rolled out the first B3C+CODA's dataset
-        return pair + [replace(pair[0], rerun=True)]
+        return pair + [replace(pair[0], rerun=1)]
     if name == "full-1e6":  # the paper's protocol on fully observable hc e, where B3C+CODA should add little
         return [Spec("b3c", comm, "hc", "e", 0, iterations=1_000_000, eval_every=50_000) for comm in (True, False)]
     if name == "omiga-full":  # OMIGA on the fully observable cases, where the paper's OMIGA claims live
@@ -259,13 +259,15 @@ def suite(name: str) -> list[Spec]:
         committed = suite("tier1") + suite("tier2") + suite("tier3") + grid(["omiga"], [("hc-k1", "e")], (0,))
         return list(
             dict.fromkeys(
-                replace(spec, rerun=True) for spec in committed if spec.comm and spec.seed == 0 and spec.alpha is None
+                replace(spec, rerun=1) for spec in committed if spec.comm and spec.seed == 0 and spec.alpha is None
             )
         )
     if name == "b3c-control":  # the control of the partial-observability claim: CODA's actor attending only to itself
         control = [Spec("b3c", True, t, d, s, self_only=True) for s in seeds for t, d in CONTROL_CASES]
-        # the committed seed-0 pairs saw rollouts of another CPU: both variants again, on the control's rollout
-        partners = [replace(spec, rerun=True) for spec in grid(["b3c"], CONTROL_CASES, (0,))]
+        # the committed seed-0 pairs saw rollouts of another CPU: both variants again, on the control's rollout. sw-k0's
+        # first B3C+CODA rerun trained on the swimmer's former axes, before envs.py took MaMuJoCo's: a second one
+        partners = [replace(spec, rerun=2 if spec.comm and spec.task == "sw-k0" else 1)
+                    for spec in grid(["b3c"], CONTROL_CASES, (0,))]
         return control[: len(CONTROL_CASES)] + partners + control[len(CONTROL_CASES) :]
     if name == "control-1e6":  # the control at the paper's protocol on the headline case, beside headline-1e6
         return [Spec("b3c", True, "hc-k1", "e-m2", 0, iterations=1_000_000, eval_every=50_000, self_only=True)]

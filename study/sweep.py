@@ -11,9 +11,8 @@ finished run is skipped, an unfinished one resumes from its checkpoint, and a fa
 tail of its log while the rest go on. When a run finishes, its run.json, metrics.csv, args.md and dataset.json are
 copied to results/<run>/ with its final actor (actor.pt, float32); a +CODA run also commits its returns under
 the message ablations (messages.json) and its noise floor (noise_floor.json). A rerun (`--suite reruns`: a
-committed run's setting and seed again, under the name plus `__rerun`) is recorded in results/reruns/<run>/
-instead. `python study/report.py` then writes RESULTS.md
-from results/.
+committed run's setting and seed again, under the name plus `__rerun`, or `__rerun2` for a second time) is
+recorded in results/reruns/<run>/ instead. `python study/report.py` then writes RESULTS.md from results/.
 """
 
 import json
