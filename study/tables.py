@@ -534,10 +534,11 @@ iterations is the network's; if it scores as B3C does, the gain is the messages'
 (mean +- std, seeds in brackets); seed 0 of B3C, the control and B3C+CODA trained on one rollout of the data (the
 committed seed-0 runs of these cases saw another CPU's rollout, so seed 0 of B3C and B3C+CODA is trained again
 beside the control, as `__rerun`, and sw-k0's B3C+CODA as `__rerun2`, its first rerun having seen the swimmer's
-former axes; `-` until all three are there); how many of the case's B3C+CODA actors rely on the others' messages
-by the ablation's rule (the table above); and what the probe finds (agents whose message adds, beyond their own
-encoding, more than the control without communication does). Below the partially observable block, any other case where the control has run (on fully observable hc `mr`, `b3c-full-control`: there the
-others' messages can carry nothing an agent does not observe).
+former axes; `-` until all three are there); how many of the case's B3C+CODA actors rely on the others' messages by
+the ablation's rule (the table above); and what the probe finds (agents whose message adds, beyond their own
+encoding, more than the control without communication does). Below the partially observable block, any other case
+where the control has run (on fully observable hc `mr`, `b3c-full-control`: there the others' messages can carry
+nothing an agent does not observe).
 
 
 """
