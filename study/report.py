@@ -97,7 +97,7 @@ def report(root: str = RESULTS, reps: int = 2000) -> str:
         curves = learning_curves(table, figures, plt, family, f"learning_curves_{family}.png") if ran else ""
         docs[family] = algorithm_results(table, family, curves)
     plt.close("all")
-    return "".join(parts), readme_table(table, improvement), docs
+    return "".join(parts), readme_table(table, improvement, control), docs
 
 
 README_BEGIN, README_END = "<!-- results table: written by python study/report.py -->", "<!-- end of results table -->"

@@ -5,7 +5,7 @@ from collections import Counter, defaultdict
 import numpy as np
 
 import suites
-from claims import CONTROL, block_size, blocks, interval, relative_drop, reliance, rliable_estimates
+from claims import CONTROL, block_size, blocks, control_reading, interval, relative_drop, reliance, rliable_estimates
 from runs import (COLUMNS, FULLY_OBSERVABLE, LABELS, PAPER_TABLE_1, Run, dataset_mean_of, fmt, protocol_rows, row_key,
                   same_rollout)
 
@@ -494,9 +494,9 @@ def algorithm_results(table: dict, family: str, curves: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def readme_table(table: dict, improvement: dict) -> str:
+def readme_table(table: dict, improvement: dict, control: dict | None = None) -> str:
     """The README's results: every case run at the protocol's settings with both variants of an algorithm, each
-    score beside the paper's."""
+    score beside the paper's, then the partial-observability claim and what its control says so far."""
     lines = [
         "| task-dataset | B3C | B3C+CODA | OMIGA | OMIGA+CODA |",
         "|---|---|---|---|---|",
@@ -521,6 +521,15 @@ def readme_table(table: dict, improvement: dict) -> str:
             f"improvement P(B3C+CODA > B3C) = {e['p']:.3f} [95 % CI {e['lo']:.3f}, {e['hi']:.3f}] (rliable); "
             f"B3C+CODA is ahead in {e['pairs'][0]} of the {e['pairs'][2]} same-seed pairs of all partially observable "
             f"B3C cases run, {e['pairs'][1]} tied (within 2 standard errors of evaluation noise).",
+        ]
+    if control:
+        m = control["messages"]
+        lines += [
+            "",
+            "Whether the messages carry that gain, rather than B3C+CODA's bigger actor, the control decides: the same "
+            f"actor, each agent hearing only itself (`--self-only`). Over cases x seeds {block_size(control)}, "
+            f"P(B3C+CODA > control) = {m['p']:.3f} {interval(m['lo'], m['hi'], m['seeds'])}. {control_reading(control)} "
+            "([the control](RESULTS.md#is-it-the-communication-the-control-with-the-same-network))",
         ]
     return "\n".join(lines) + "\n"
 

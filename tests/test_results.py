@@ -590,8 +590,9 @@ def test_the_control_row_reads_whose_gain_it_is(tmp_path, control_scores, readin
             write_run(tmp_path, f"b3c__{task}__{dataset}__{seed}", task, dataset, seed, [100.0 + seed] * 3, False)
             write_run(tmp_path, f"b3c_coda__{task}__{dataset}__{seed}", task, dataset, seed, [300.0 + seed] * 3, True)
             write_control(tmp_path, task, dataset, seed, [control_scores + seed + 0.5] * 3)
-    text, _, _ = report.report(str(tmp_path), reps=100)
+    text, readme, _ = report.report(str(tmp_path), reps=100)
     row = next(line for line in text.splitlines() if line.startswith("| *Ours:*"))
+    assert reading in readme.splitlines()[-1]  # the README's results end on what the control says
     if control_scores < 200:  # B3C+CODA clearly above the control, the control not clearly above B3C
         assert "P(B3C+CODA > control) = 1.000 [1.000, 1.000]" in row and "P(control > B3C) = 0.667" in row
         assert row.endswith("| 2 x 3 | open: 2 of 6 cases run; so far supported (a clear gain) |")
