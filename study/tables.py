@@ -528,8 +528,9 @@ def readme_table(table: dict, improvement: dict, control: dict | None = None) ->
             "",
             "Whether the messages carry that gain, rather than B3C+CODA's bigger actor, the control decides: the same "
             f"actor, each agent hearing only itself (`--self-only`). Over cases x seeds {block_size(control)}, "
-            f"P(B3C+CODA > control) = {m['p']:.3f} {interval(m['lo'], m['hi'], m['seeds'])}. {control_reading(control)} "
-            "([the control](RESULTS.md#is-it-the-communication-the-control-with-the-same-network))",
+            f"P(B3C+CODA > control) = {m['p']:.3f} {interval(m['lo'], m['hi'], m['seeds'])}. "
+            f"{control_reading(control).removesuffix('.')} "
+            "([the control](RESULTS.md#is-it-the-communication-the-control-with-the-same-network)).",
         ]
     return "\n".join(lines) + "\n"
 
