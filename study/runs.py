@@ -267,8 +267,10 @@ def cases_run(table: dict, family: str, observability: str) -> list:
 
 
 def same_rollout(a: Run, b: Run) -> bool:
-    """Whether two runs trained on the same rollout of a dataset (the mean return tells rollouts apart; older
-    records have no fingerprint)."""
+    """Whether two runs trained on the same rollout of a dataset: by the dataset's fingerprint (data.py) where both
+    records have one, else by the mean return to one decimal (older records have no fingerprint)."""
+    if a.dataset.get("fingerprint") and b.dataset.get("fingerprint"):
+        return a.dataset["fingerprint"] == b.dataset["fingerprint"]
     return round(a.dataset["return_mean"], 1) == round(b.dataset["return_mean"], 1)
 
 

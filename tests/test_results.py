@@ -605,3 +605,19 @@ def test_the_control_row_reads_whose_gain_it_is(tmp_path, control_scores, readin
     # the per-case table sets the three side by side, and the control runs are not pooled into B3C+CODA's column
     assert f"| hc-k1 e | 101.0 +- 1.0 (3) | {control_scores + 1.5:.1f} +- 1.0 (3) | 301.0 +- 1.0 (3) | 100.0 / " \
            f"{control_scores + 0.5:.1f} / 300.0 |" in text
+
+
+def test_two_rollouts_with_one_mean_to_a_decimal_are_told_apart_by_their_fingerprints(tmp_path):
+    def run(name, mean, fingerprint=None):
+        write_run(tmp_path, name, "sw-k0", "e-m2", 0, [300.0] * 3, "coda" in name, dataset_mean=mean)
+        record = json.loads((tmp_path / name / "run.json").read_text())
+        if fingerprint:
+            record["dataset"]["fingerprint"] = fingerprint
+        (tmp_path / name / "run.json").write_text(json.dumps(record))
+        return runs.read_run(str(tmp_path / name))
+
+    base, coda = run("b3c__sw-k0__e-m2__0", 226.26, "84825b35444b7b61"), run("b3c_coda__sw-k0__e-m2__0", 226.30, "0b42")
+    assert not runs.same_rollout(base, coda)  # the means agree to a decimal, the rollouts do not
+    assert runs.same_rollout(base, run("b3c_coda_self__sw-k0__e-m2__0", 226.26, "84825b35444b7b61"))
+    old = run("b3c__sw-k0__e-m2__1", 226.30)  # an older record, without a fingerprint: the mean decides
+    assert runs.same_rollout(old, coda) and not runs.same_rollout(old, run("b3c__sw-k0__e-m2__2", 226.41))
