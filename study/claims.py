@@ -119,14 +119,35 @@ def improvements(table: dict, reps: int) -> dict:
 CONTROL = "b3c_coda_self"  # the control: B3C+CODA's actor, each agent attending only to itself (--self-only)
 
 
+def on_control_rollout(table: dict, reruns: list[Run]) -> dict:
+    """The table as the control's block reads it: per case and seed, B3C's and B3C+CODA's committed run, or where
+    that run saw another rollout than the control of its seed (another CPU's, or the swimmer's former axes), a
+    complete rerun of that seed on the control's rollout, where there is one."""
+    out = {}
+    for case, columns in table.items():
+        controls = {r.seed: r for r in columns.get(CONTROL, [])}
+        out[case] = dict(columns)
+        for column in ("b3c", "b3c_coda"):
+            chosen = []
+            for run in columns.get(column, []):
+                control = controls.get(run.seed)
+                if control is not None and not same_rollout(run, control):
+                    run = next((r for r in reruns if r.complete and r.case == case and r.column == column
+                                and r.seed == run.seed and same_rollout(r, control)), run)
+                chosen.append(run)
+            out[case][column] = chosen
+    return out
+
+
 def control_estimates(table: dict, reruns: list[Run], reps: int) -> dict | None:
     """Under partial observability, B3C+CODA against the control with the same network and no message from another
     agent: P(B3C+CODA > control) and P(control > B3C) with their intervals and mean normalised gains, over the
-    block of cases where B3C, the control and B3C+CODA all have runs, and the same-seed pairs of B3C+CODA and the
-    control on one rollout (a rerun of B3C+CODA pairs with the control where the committed run saw another). None
+    block of cases where B3C, the control and B3C+CODA all have runs (each seed's on the control's rollout where a
+    run there exists, on_control_rollout), and the same-seed pairs of B3C+CODA and the control on one rollout. None
     before a control run is complete."""
     from rliable import metrics
 
+    table = on_control_rollout(table, reruns)
     columns = ("b3c", CONTROL, "b3c_coda")
     run = [c for c in group_cases(table, "b3c", "partial") if all(table[c].get(k) for k in columns)]
     if not run:
@@ -140,10 +161,9 @@ def control_estimates(table: dict, reruns: list[Run], reps: int) -> dict | None:
                     "gain_hi": float(gain_hi), "seeds": out["seeds"]}
     won = tied = total = 0
     for case in group_cases(table, "b3c", "partial"):
-        codas = table[case].get("b3c_coda", []) + [r for r in reruns if r.complete and r.case == case
-                                                    and r.column == "b3c_coda"]
         for control in table[case].get(CONTROL, []):
-            partner = next((c for c in codas if c.seed == control.seed and same_rollout(c, control)), None)
+            partner = next((c for c in table[case].get("b3c_coda", [])
+                            if c.seed == control.seed and same_rollout(c, control)), None)
             if partner is not None:
                 sign = tie_or_sign(partner.score - control.score, np.hypot(partner.score_se, control.score_se))
                 won, tied, total = won + (sign > 0), tied + (sign == 0), total + 1

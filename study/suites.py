@@ -268,7 +268,9 @@ def suite(name: str) -> list[Spec]:
         # first B3C+CODA rerun trained on the swimmer's former axes, before envs.py took MaMuJoCo's: a second one
         partners = [replace(spec, rerun=2 if spec.comm and spec.task == "sw-k0" else 1)
                     for spec in grid(["b3c"], CONTROL_CASES, (0,))]
-        return control[: len(CONTROL_CASES)] + partners + control[len(CONTROL_CASES) :]
+        # sw-k0's committed seeds 1 and 2 of both variants also trained in the former axes: again, in MaMuJoCo's
+        swimmer = [replace(spec, rerun=1) for spec in grid(["b3c"], [("sw-k0", "e-m2")], (1, 2))]
+        return control[: len(CONTROL_CASES)] + partners + control[len(CONTROL_CASES) :] + swimmer
     if name == "control-1e6":  # the control at the paper's protocol on the headline case, beside headline-1e6
         return [Spec("b3c", True, "hc-k1", "e-m2", 0, iterations=1_000_000, eval_every=50_000, self_only=True)]
     if name == "b3c-full-control":  # the control on fully observable hc mr, where B3C falls and B3C+CODA does not

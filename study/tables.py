@@ -5,7 +5,8 @@ from collections import Counter, defaultdict
 import numpy as np
 
 import suites
-from claims import CONTROL, block_size, blocks, control_reading, interval, relative_drop, reliance, rliable_estimates
+from claims import (CONTROL, block_size, blocks, control_reading, interval, on_control_rollout, relative_drop, reliance,
+                    rliable_estimates)
 from runs import (COLUMNS, FULLY_OBSERVABLE, LABELS, PAPER_TABLE_1, Run, dataset_mean_of, fmt, protocol_rows, row_key,
                   same_rollout)
 
@@ -542,10 +543,11 @@ attention mask that keeps only the diagonal: each agent attends only to its own 
 reaches it, in training or in evaluation. It has B3C+CODA's network (the message layer, the attention, the layer
 norm, the wider policy layer) without communication. If the control scores as B3C+CODA does, B3C+CODA's gain at 1e5
 iterations is the network's; if it scores as B3C does, the gain is the messages'. Per case: the scores over seeds
-(mean +- std, seeds in brackets); seed 0 of B3C, the control and B3C+CODA trained on one rollout of the data (the
-committed seed-0 runs of these cases saw another CPU's rollout, so seed 0 of B3C and B3C+CODA is trained again
-beside the control, as `__rerun`, and sw-k0's B3C+CODA as `__rerun2`, its first rerun having seen the swimmer's
-former axes; `-` until all three are there); how many of the case's B3C+CODA actors rely on the others' messages by
+(mean +- std, seeds in brackets), where each seed's B3C and B3C+CODA is the run on the control's rollout if there is
+one, as the claim row's block takes them (the committed seed-0 runs of these cases saw another CPU's rollout, so
+seed 0 of B3C and B3C+CODA is trained again beside the control, as `__rerun`, and sw-k0's B3C+CODA as `__rerun2`,
+its first rerun having seen the swimmer's former axes); seed 0 of B3C, the control and B3C+CODA on one rollout
+(`-` until all three are there); how many of the case's B3C+CODA actors rely on the others' messages by
 the ablation's rule (the table above); and what the probe finds (agents whose message adds, beyond their own
 encoding, more than the control without communication does). Below the partially observable block, any other case
 where the control has run (on fully observable hc `mr`, `b3c-full-control`: there the others' messages can carry
@@ -568,14 +570,14 @@ def control_table(table: dict, runs: list[Run], reruns: list[Run]) -> str:
     beyond = sorted({(t, d) for f, t, d, setting in table
                      if f == "b3c" and not setting and table[(f, t, d, "")].get(CONTROL)
                      and (t, d) not in suites.CONTROL_CASES}, key=lambda case: row_key(*case))
+    on_rollout = on_control_rollout(table, reruns)
     for task, dataset in suites.CONTROL_CASES + beyond:  # the partially observable block, then any other case run
-        columns = table.get(("b3c", task, dataset, ""), {})
+        columns = on_rollout.get(("b3c", task, dataset, ""), {})
         base, control, coda = (columns.get(c, []) for c in ("b3c", CONTROL, "b3c_coda"))
         triple = "-"
         control_0 = next((r for r in control if r.seed == 0), None)
         if control_0 is not None:
-            found = [next((r for r in columns.get(c, []) + reruns if r.complete and r.case == control_0.case
-                           and r.column == c and r.seed == 0 and same_rollout(r, control_0)), None)
+            found = [next((r for r in columns.get(c, []) if r.seed == 0 and same_rollout(r, control_0)), None)
                      for c in ("b3c", "b3c_coda")]
             if all(found):
                 triple = f"{found[0].score:.1f} / {control_0.score:.1f} / {found[1].score:.1f}"

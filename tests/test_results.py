@@ -621,3 +621,23 @@ def test_two_rollouts_with_one_mean_to_a_decimal_are_told_apart_by_their_fingerp
     assert runs.same_rollout(base, run("b3c_coda_self__sw-k0__e-m2__0", 226.26, "84825b35444b7b61"))
     old = run("b3c__sw-k0__e-m2__1", 226.30)  # an older record, without a fingerprint: the mean decides
     assert runs.same_rollout(old, coda) and not runs.same_rollout(old, run("b3c__sw-k0__e-m2__2", 226.41))
+
+
+def test_the_controls_block_takes_each_seeds_run_on_the_controls_rollout(tmp_path):
+    """Where a committed B3C or B3C+CODA run saw another rollout than the control of its seed, the control's block
+    and per-case table take that seed's rerun on the control's rollout; the claims of Table 1 keep the committed one."""
+    for seed in (0, 1):
+        mean = 1100.0 if seed == 0 else 1000.0  # the committed seed 0 saw another CPU's rollout
+        write_run(tmp_path, f"b3c__hc-k1__e__{seed}", "hc-k1", "e", seed, [500.0 - 399 * seed] * 3, False,
+                  dataset_mean=mean)
+        write_run(tmp_path, f"b3c_coda__hc-k1__e__{seed}", "hc-k1", "e", seed, [300.0 + seed] * 3, True,
+                  dataset_mean=mean)
+        write_control(tmp_path, "hc-k1", "e", seed, [150.0 + seed] * 3)
+    write_run(tmp_path / "reruns", "b3c__hc-k1__e__0__rerun", "hc-k1", "e", 0, [100.0] * 3, False)
+    text, _, _ = report.report(str(tmp_path), reps=100)
+    control_section = text.split("The control (`--self-only`")[1]
+    row = next(line for line in control_section.splitlines() if line.startswith("| hc-k1 e | "))
+    assert row.startswith("| hc-k1 e | 100.5 +- 0.7 (2) | 150.5 +- 0.7 (2) | 300.5 +- 0.7 (2) | - |")  # no CODA rerun
+    control_row = next(line for line in text.splitlines() if line.startswith("| *Ours:*"))
+    assert "P(control > B3C) = 1.000 [1.000, 1.000]" in control_row  # against 500 and 101 it would be 0.5
+    assert "1 of 1 same-seed, same-rollout pairs" in control_row  # seed 0's B3C+CODA saw another rollout

@@ -50,8 +50,10 @@ def test_every_suite_compares_like_with_like():
     assert control[0].name == "b3c_coda_self__hc-k1__e__0" and "--self-only" in control[0].command(100, 10)
     partners = {f"{v}__{t}__{d}__0__rerun" for v in ("b3c", "b3c_coda") for t, d in suites.CONTROL_CASES}
     partners = partners - {"b3c_coda__sw-k0__e-m2__0__rerun"} | {"b3c_coda__sw-k0__e-m2__0__rerun2"}  # former axes
-    assert {s.name for s in control if s.rerun} == partners  # seed 0: a same-rollout triple
-    assert {s.record("results") for s in control if s.rerun} == {f"results/reruns/{name}" for name in partners}
+    assert {s.name for s in control if s.rerun and s.seed == 0} == partners  # seed 0: a same-rollout triple
+    swimmer = {f"{v}__sw-k0__e-m2__{seed}__rerun" for v in ("b3c", "b3c_coda") for seed in (1, 2)}  # former axes
+    assert {s.name for s in control if s.rerun and s.seed > 0} == swimmer
+    assert {s.record("results") for s in control if s.rerun} == {f"results/reruns/{n}" for n in partners | swimmer}
     with pytest.raises(ValueError, match="unknown suite 'tier9'"):
         suites.suite("tier9")
     import b3c_coda
