@@ -528,8 +528,8 @@ def readme_table(table: dict, improvement: dict, control: dict | None = None) ->
         lines += [
             "",
             "Whether the messages carry that gain, rather than B3C+CODA's bigger actor, the control decides: the same "
-            f"actor, each agent hearing only itself (`--self-only`). Over {control['cases']} cases x {control['seeds']} "
-            f"seeds, "
+            "actor, each agent hearing only itself (`--self-only`). "
+            f"Over {control['cases']} cases x {control['seeds']} seeds, "
             f"P(B3C+CODA > control) = {m['p']:.3f} {interval(m['lo'], m['hi'], m['seeds'])}. "
             f"{control_reading(control).removesuffix('.')} "
             "([the control](RESULTS.md#is-it-the-communication-the-control-with-the-same-network)).",
