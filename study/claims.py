@@ -161,12 +161,9 @@ def control_estimates(table: dict, reruns: list[Run], reps: int) -> dict | None:
                     "gain_hi": float(gain_hi), "seeds": out["seeds"]}
     won = tied = total = 0
     for case in group_cases(table, "b3c", "partial"):
-        for control in table[case].get(CONTROL, []):
-            partner = next((c for c in table[case].get("b3c_coda", [])
-                            if c.seed == control.seed and same_rollout(c, control)), None)
-            if partner is not None:
-                sign = tie_or_sign(partner.score - control.score, np.hypot(partner.score_se, control.score_se))
-                won, tied, total = won + (sign > 0), tied + (sign == 0), total + 1
+        for control, partner in matched_pairs(table[case].get(CONTROL, []), table[case].get("b3c_coda", [])):
+            sign = tie_or_sign(partner.score - control.score, np.hypot(partner.score_se, control.score_se))
+            won, tied, total = won + (sign > 0), tied + (sign == 0), total + 1
     out["pairs"] = (won, tied, total)
     return out
 
