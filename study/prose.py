@@ -21,6 +21,10 @@ Tags (RUN is a folder of results/ or results/reruns/; COLUMN one of b3c, b3c_cod
     paper-gap FAMILY TASK DATASET         the paper's FAMILY+CODA - FAMILY
     relying | measured         partially observable actors that rely on the others' messages / that are measured
     pairs FAMILY OBSERVABILITY won|lost|tied|all   same-seed same-rollout pairs (RESULTS.md's counts)
+    claim ROW p|lo|hi|gain|gain-lo|gain-hi   a probability of improvement of the claims table, its 95 % interval,
+                               its mean normalised gain (ROW: b3c-partial, b3c-full, omiga-partial for X+CODA over X;
+                               messages for B3C+CODA over the control, network for the control over B3C), read from
+                               RESULTS.md, which `python study/report.py` writes from results/ before it runs this check
     fixed                      a number about the protocol or the paper, not our runs (checked by no one)
 """
 
@@ -38,9 +42,21 @@ from suites import FULLY_OBSERVABLE, PAPER_TABLE_1, ROOT
 
 
 ANALYSIS = os.path.join(RESULTS, "analysis.md")
+CLAIMS_TABLE = os.path.join(ROOT, "RESULTS.md")
+# a `claim` tag's ROW: the start of its row in RESULTS.md's claims table, and the probability of improvement it reads
+CLAIM_ROWS = {
+    "b3c-partial": ("| Under partial observability communication improves B3C", "X+CODA > X"),
+    "b3c-full": ("| With full observability B3C gains little", "X+CODA > X"),
+    "omiga-partial": ("| Under partial observability OMIGA gains little", "X+CODA > X"),
+    "messages": ("| *Ours:*", "B3C+CODA > control"),
+    "network": ("| *Ours:*", "control > B3C"),
+}
 
 
 NUMBER = r"-?\d[\d,]*(?:\.\d+)?"
+ESTIMATE = re.compile(rf"P\((?P<of>[^)]*)\) = (?P<p>{NUMBER})(?: \[(?P<lo>{NUMBER}), (?P<hi>{NUMBER})\])?[^;]*?"
+                      rf"(?:, mean normalised gain (?P<gain>[+-]?{NUMBER})(?: \[(?P<gain_lo>{NUMBER}), "
+                      rf"(?P<gain_hi>{NUMBER})\])?[^;]*?)?(?:;|$)")
 TAGGED = re.compile(rf"({NUMBER})( ?%)?<!-- ([^>]*?) -->")
 UNTAGGED = re.compile(rf"(?<![\w.\-+])(?<!Sec\. )(?<!Eq\. )(?<!Fig\. ){NUMBER}(?![\w.]|<!--| ?%<!--)")
 
@@ -48,7 +64,8 @@ UNTAGGED = re.compile(rf"(?<![\w.\-+])(?<!Sec\. )(?<!Eq\. )(?<!Fig\. ){NUMBER}(?
 class Sources:
     """The run records a tag's value is computed from."""
 
-    def __init__(self, root: str):
+    def __init__(self, root: str, claims_table: str = CLAIMS_TABLE):
+        self.claims_table = claims_table
         self.runs = read_runs(root)
         self.reruns = read_reruns(root)
         self.by_name = {r.name: r for r in read_parked(root) + self.runs + self.reruns}
@@ -108,7 +125,23 @@ class Sources:
         if key == "pairs":
             won, tied, total = claims.pairs_won(self.table, args[0], args[1])
             return {"won": won, "lost": total - won - tied, "tied": tied, "all": total}[args[2]]
+        if key == "claim":
+            return self.claim(*args)
         raise KeyError(f"unknown tag {key!r} (the tags are listed in study/prose.py)")
+
+    def claim(self, row: str, statistic: str) -> float:
+        """One estimate of the claims table in RESULTS.md (see CLAIM_ROWS)."""
+        start, of = CLAIM_ROWS[row]
+        with open(self.claims_table) as f:
+            line = next((line for line in f if line.startswith(start)), None)
+        if line is None:
+            raise KeyError(f"no claims row starting {start!r} in {self.claims_table}")
+        evidence = line.split(" | ")[1]
+        estimate = next((m for m in ESTIMATE.finditer(evidence) if m.group("of") == of), None)
+        value = estimate and estimate.group(statistic.replace("-", "_"))
+        if value is None:
+            raise KeyError(f"the row {row!r} gives no {statistic} for P({of}) in {self.claims_table}")
+        return float(value)
 
 
 def sentence_at(text: str, start: int, end: int) -> str:
@@ -124,11 +157,11 @@ def written_matches(written: str, value: float) -> bool:
     return written.replace(",", "") == f"{value:.{digits}f}"
 
 
-def check(path: str = ANALYSIS, root: str = RESULTS) -> list[str]:
+def check(path: str = ANALYSIS, root: str = RESULTS, claims_table: str = CLAIMS_TABLE) -> list[str]:
     """Every problem with the prose's numbers, one line each: '<file>:<line>: <what> in "<sentence>"'."""
     with open(path) as f:
         text = f.read()
-    sources, problems = Sources(root), []  # (where in the text, the problem)
+    sources, problems = Sources(root, claims_table), []  # (where in the text, the problem)
     outside_code = re.sub(r"`[^`\n]*`|\]\([^)]*\)|^\|.*$", lambda m: " " * len(m.group(0)), text, flags=re.M)
 
     def where(match) -> str:

@@ -45,3 +45,24 @@ def test_a_number_without_a_tag_or_with_a_wrong_one_is_named(tmp_path):
     assert len(problems) == 2, problems
     assert "-285.4 has no tag" in problems[0] and "B3C ends at -285.4, two seeds." in problems[0]
     assert "<!-- score no_such_run --> cannot be read" in problems[1]
+
+
+def test_a_claim_tag_reads_the_claims_table_and_names_a_stale_interval(tmp_path):
+    table = tmp_path / "RESULTS.md"
+    table.write_text("| the paper's claim | our evidence | cases x seeds | verdict |\n|---|---|---|---|\n"
+                     "| *Ours:* the gain is the messages' | P(B3C+CODA > control) = 0.722 [0.500, 0.944], mean "
+                     "normalised gain +0.045 [-0.027, 0.109]; P(control > B3C) = 0.500 [0.250, 0.750]; ahead in 4 "
+                     "| 4 x 3 | open |\n")
+    page = tmp_path / "page.md"
+    page.write_text("B3C+CODA over the control: 0.722<!-- claim messages p --> [0.500<!-- claim messages lo -->, "
+                    "0.944<!-- claim messages hi -->], a gain of +0.045<!-- claim messages gain -->.\n\n"
+                    "The control over B3C: 0.611<!-- claim network p --> [0.250<!-- claim network lo -->, "
+                    "0.750<!-- claim network hi -->].\n\n"
+                    "B3C+CODA over B3C: 0.833<!-- claim b3c-partial p -->.\n")
+
+    problems = prose.check(str(page), os.path.join(ROOT, "results"), str(table))
+
+    assert len(problems) == 2, problems
+    assert "it says 0.611, results/ give 0.500 (<!-- claim network p -->)" in problems[0]
+    assert "The control over B3C: 0.611 [0.250, 0.750]." in problems[0]
+    assert "<!-- claim b3c-partial p --> cannot be read" in problems[1] and "no claims row" in problems[1]
