@@ -180,10 +180,10 @@ def control_reading(e: dict | None) -> str:
     control_above = network["lo"] > 0.5
     if coda_above and not control_above:
         return ("So far the gain is the messages': B3C+CODA scores above the control, which has the same network and "
-                "hears no other agent, and the control is not above B3C.")
+                "hears no other agent, while the control is not clearly above B3C.")
     if control_above and not coda_above:
         return ("So far the gain is the network's: the control, which hears no other agent, scores above B3C, and "
-                "B3C+CODA is not above the control.")
+                "B3C+CODA is not clearly above the control.")
     if coda_above and control_above:
         return ("So far the gain is both's: the control scores above B3C (the network's share), and B3C+CODA above "
                 "the control (the messages' share).")
