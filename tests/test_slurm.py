@@ -124,7 +124,10 @@ def test_a_sweep_on_a_one_node_slurm(slurm, tiny_pp, tmp_path):
     third = subprocess.Popen(sweep_command(workdir, tiny_pp, seeds=("1",), variants=("no-comm",)), cwd=outside,
                              env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     wait_for(lambda: job_of(workdir, lost) and running(slurm, job_of(workdir, lost)), "the job to start")
-    wait_for(lambda: subprocess.run(["pkill", "-9", "-f", "submitit.core._submit"]).returncode == 0,
+    # the job's Python process alone, not srun, whose command line holds the same words: a killed srun ends the step
+    # with a SIGTERM, which run_one survives and reports as the training's own failure
+    submitit_process = "^[^ ]*python[^ ]* -u -m submitit[.]core[.]_submit"
+    wait_for(lambda: subprocess.run(["pkill", "-9", "-f", submitit_process]).returncode == 0,
              "submitit's process", seconds=60)
     out, _ = third.communicate(timeout=300)
     assert third.returncode == 1, out
