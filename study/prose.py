@@ -30,6 +30,7 @@ Tags (RUN is a folder of results/ or results/reruns/; COLUMN one of b3c, b3c_cod
 
 import argparse
 import csv
+import functools
 import os
 import re
 import sys
@@ -129,11 +130,16 @@ class Sources:
             return self.claim(*args)
         raise KeyError(f"unknown tag {key!r} (the tags are listed in study/prose.py)")
 
+    @functools.cached_property
+    def claims_lines(self) -> list[str]:
+        """RESULTS.md's lines, read at the first `claim` tag."""
+        with open(self.claims_table) as f:
+            return f.readlines()
+
     def claim(self, row: str, statistic: str) -> float:
         """One estimate of the claims table in RESULTS.md (see CLAIM_ROWS)."""
         start, of = CLAIM_ROWS[row]
-        with open(self.claims_table) as f:
-            line = next((line for line in f if line.startswith(start)), None)
+        line = next((line for line in self.claims_lines if line.startswith(start)), None)
         if line is None:
             raise KeyError(f"no claims row starting {start!r} in {self.claims_table}")
         evidence = line.split(" | ")[1]
