@@ -46,6 +46,18 @@ def evaluations(folder: str) -> list[tuple[int, float, float, float]]:
     return read_metrics(os.path.join(folder, "metrics.csv"), int(args["iterations"]), int(args["eval_every"]))
 
 
+def trained(folder: str) -> int:
+    """The iterations a run's metrics.csv has logged (its checkpoint's, once it resumes); 0 before the first row.
+    A run evaluated every 5e4 has trained for a while before its first evaluation."""
+    evaluations(folder)  # the rows are checked first
+    path = os.path.join(folder, "metrics.csv")
+    if not os.path.exists(path):
+        return 0
+    with open(path) as f:
+        last = f.read().splitlines()[-1]
+    return 0 if last.startswith("iteration") else int(last.split(",")[0])
+
+
 def finished(folder: str, iterations: int) -> bool:
     done = evaluations(folder)
     return bool(done) and done[-1][0] >= iterations
@@ -166,18 +178,17 @@ def status(spec: Spec, workdir: str, results_dir: str, iterations: int) -> str:
         not spec.comm or os.path.exists(os.path.join(spec.record(results_dir), "messages.json"))
     ):
         return "done"
-    done = evaluations(os.path.join(workdir, "runs", spec.name))
-    if done and done[-1][0] >= iterations:
+    run_dir = os.path.join(workdir, "runs", spec.name)
+    if finished(run_dir, iterations):
         return "trained"
-    if done:
-        return f"partial ({done[-1][0]:,})"
+    if trained(run_dir):
+        return f"partial ({trained(run_dir):,})"
     parked_dir = os.path.join(spec.record(results_dir), "in_progress")
-    parked = evaluations(parked_dir)
-    if not parked:
+    if not trained(parked_dir):
         return "todo"
     with open(os.path.join(parked_dir, "run.json")) as f:  # it resumes only where the same dataset rolls out
         cpu = json.load(f)["starts"][-1]["cpu"]
-    return f"parked ({parked[-1][0]:,} on {cpu})"
+    return f"parked ({trained(parked_dir):,} on {cpu})"
 
 
 def ended(returncode: int) -> str:

@@ -227,6 +227,22 @@ def test_dry_run_lists_states(tmp_path):
     assert result.returncode == 0 and "todo  omiga_coda__hop__mr__2" in result.stdout and "0/24 done" in result.stdout
 
 
+def test_a_run_stopped_before_its_first_evaluation_is_partial_or_parked_not_todo(tmp_path):
+    """A 1e6 run evaluates every 5e4: stopped at 3e4, it has trained, and its state says how far."""
+    spec = suites.Spec("b3c", False, "hc-k1", "e-m2", 0, iterations=1000)
+    header = "iteration,critic_loss,eval_return_mean,eval_return_std,normalized_score"
+    for folder in (tmp_path / "runs" / spec.name, tmp_path / "results" / spec.name / "in_progress"):
+        folder.mkdir(parents=True)
+        (folder / "run.json").write_text(json.dumps({"args": {"iterations": 1000, "eval_every": 500},
+                                                     "starts": [{"cpu": "AMD EPYC"}]}))
+        (folder / "metrics.csv").write_text(f"{header}\n100,2.0,,,\n300,1.5,,,\n")
+    assert sweep.status(spec, str(tmp_path), str(tmp_path / "results"), 100) == "partial (300)"
+    (tmp_path / "runs" / spec.name / "metrics.csv").unlink()
+    assert sweep.status(spec, str(tmp_path), str(tmp_path / "results"), 100) == "parked (300 on AMD EPYC)"
+    (tmp_path / "results" / spec.name / "in_progress" / "metrics.csv").write_text(f"{header}\n")
+    assert sweep.status(spec, str(tmp_path), str(tmp_path / "results"), 100) == "todo"
+
+
 def test_only_picks_runs_of_the_grid_in_its_order_and_names_the_grid_on_a_wrong_name():
     only = ("b3c_coda__hc__e__0__rerun", "b3c_coda__hc-k1__e__0__rerun")
     picked = sweep.specs_of(sweep.Args(suite="reruns", only=only))
