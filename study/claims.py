@@ -445,18 +445,17 @@ def claims(table: dict, improvement: dict, alpha_runs: dict, table_2: dict, corr
         verdict = interval_verdict(e, 0.5, e["run"] if e else 0, of, gain_expected, e["cases"] if e else None)
         return f"| {claim} | {evidence} | {size} | {verdict} |"
 
-    alpha_lines = []
+    alpha_lines, fig_3_cases = [], []  # Fig. 3's claim needs both variants swept; B3C alone (hc mr) does not count
     for (task, dataset), columns in sorted(alpha_runs.items()):
         b3c, coda = columns.get("b3c", {}), columns.get("b3c_coda", {})
         if 8.0 in b3c and 4.0 in b3c and coda:
+            fig_3_cases.append(columns)
             best_alpha = max(coda, key=lambda a: np.mean(coda[a]))
             alpha_lines.append(
                 f"{task} {dataset}: B3C {np.mean(b3c[4.0]):.1f} at alpha 4, {np.mean(b3c[8.0]):.1f} at 8; "
                 f"B3C+CODA best at alpha {best_alpha:g}"
             )
-    seeds_alpha = sorted(
-        {len(v) for columns in alpha_runs.values() for alphas in columns.values() for v in alphas.values()}
-    )
+    seeds_alpha = sorted({len(v) for columns in fig_3_cases for alphas in columns.values() for v in alphas.values()})
     correlation_evidence = (
         f"Spearman rho = {correlation['rho']:.2f} [{correlation['lo']:.2f}, {correlation['hi']:.2f}] (bootstrap "
         f"over cases); permutation p = {correlation['p_permutation']:.3f} (one-sided)"
@@ -506,7 +505,7 @@ def claims(table: dict, improvement: dict, alpha_runs: dict, table_2: dict, corr
         ),
         control_row(control),
         f"| B3C falls at a high alpha while B3C+CODA stays robust, best at alpha 8 (Sec. 4.3.2, Fig. 3) | "
-        f"{'; '.join(alpha_lines) or '-'} | {len(alpha_runs)} x {'/'.join(map(str, seeds_alpha)) or 0} | "
+        f"{'; '.join(alpha_lines) or '-'} | {len(fig_3_cases)} x {'/'.join(map(str, seeds_alpha)) or 0} | "
         f"open: one seed per alpha, no seed-level claim (compare the gaps with the three-seed cases' spread) |",
         f"| The communication gain grows with the CV of the dataset's returns (Sec. 4.3.3, Fig. 5) | "
         f"{correlation_evidence} | "

@@ -469,6 +469,7 @@ def test_the_alpha_sweep_compares_every_alpha_on_the_seeds_it_ran(study):
     text, _, _ = report.report(str(study), reps=100)
     assert "| hc-k1 m2 | 4 (Table 2) | 20.0 (1) |  |" in text
     assert "| hc-k1 m2 | 8 | 2.0 (1) |  |" in text
+    assert "best at alpha 8 (Sec. 4.3.2, Fig. 3) | - | 0 x 0 |" in text  # B3C swept alone is no case of Fig. 3's claim
 
 
 def test_cases_with_one_seed_do_not_take_the_interval_from_cases_with_three(study):
