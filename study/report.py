@@ -20,8 +20,8 @@ from claims import alpha_sweep, claims, control_estimates, cv_and_gain, improvem
 from figures import figure_3, figure_4, figure_5, learning_curves, long_runs_section
 from runs import RESULTS, by_case, read_parked, read_reruns, read_runs
 from tables import (DOCS_PAGES, MESSAGES_TEXT, aggregates, algorithm_results, alpha_table, control_table,
-                    main_table, message_table, parked_text, probe_table, protocol, readme_table, rerun_table,
-                    settings_table, status)
+                    main_table, message_table, own_alpha_note, parked_text, probe_table, protocol, readme_table,
+                    rerun_table, settings_table, status)
 
 
 def report(root: str = RESULTS, reps: int = 2000) -> str:
@@ -97,7 +97,7 @@ def report(root: str = RESULTS, reps: int = 2000) -> str:
         curves = learning_curves(table, figures, plt, family, f"learning_curves_{family}.png") if ran else ""
         docs[family] = algorithm_results(table, family, curves)
     plt.close("all")
-    return "".join(parts), readme_table(table, improvement, control), docs
+    return "".join(parts), readme_table(table, improvement, control, own_alpha_note(alpha_runs, table_2)), docs
 
 
 README_BEGIN, README_END = "<!-- results table: written by python study/report.py -->", "<!-- end of results table -->"

@@ -495,9 +495,22 @@ def algorithm_results(table: dict, family: str, curves: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def readme_table(table: dict, improvement: dict, control: dict | None = None) -> str:
+def own_alpha_note(alpha_runs: dict, table_2: dict) -> str:
+    """Where our B3C also ran at alpha 1, B3C's own setting, beside its score at Table 2's alpha ('' if nowhere)."""
+    cases = []
+    for (task, dataset), columns in sorted(alpha_runs.items()):
+        b3c, paper_alpha = columns.get("b3c", {}), table_2.get((task, dataset))
+        if 1.0 in b3c and paper_alpha in b3c and paper_alpha != 1.0:
+            cases.append(f"{task} {dataset} {fmt(b3c[1.0])} at alpha 1, {fmt(b3c[paper_alpha])} at "
+                         f"{paper_alpha:g}")
+    return (f" Where our B3C also ran at alpha 1, B3C's own setting, on the same seeds (their number in brackets): "
+            f"{'; '.join(cases)}." if cases else "")
+
+
+def readme_table(table: dict, improvement: dict, control: dict | None = None, own_alpha: str = "") -> str:
     """The README's results: every case run at the protocol's settings with both variants of an algorithm, each
-    score beside the paper's, then the partial-observability claim and what its control says so far."""
+    score beside the paper's, then the partial-observability claim and what its control says so far. own_alpha:
+    own_alpha_note's sentence."""
     lines = [
         "| task-dataset | B3C | B3C+CODA | OMIGA | OMIGA+CODA |",
         "|---|---|---|---|---|",
@@ -513,7 +526,7 @@ def readme_table(table: dict, improvement: dict, control: dict | None = None) ->
             cells.append(f"{ours} / {paper[COLUMNS.index(column)][0]:.1f}" if paper else ours)
         lines.append(f"| {task} {dataset} | " + " | ".join(cells) + " |")
     lines += ["", "The paper's B3C column is Kim & Sycara's (2025), run at B3C's own settings; ours runs at Table 2's "
-              "alpha, the one B3C+CODA uses ([RESULTS.md](RESULTS.md#protocol))."]
+              f"alpha, the one B3C+CODA uses ([RESULTS.md](RESULTS.md#protocol)).{own_alpha}"]
     e = improvement.get(("partial", "b3c"))
     if e:
         lines += [

@@ -472,6 +472,15 @@ def test_the_alpha_sweep_compares_every_alpha_on_the_seeds_it_ran(study):
     assert "best at alpha 8 (Sec. 4.3.2, Fig. 3) | - | 0 x 0 |" in text  # B3C swept alone is no case of Fig. 3's claim
 
 
+def test_the_readme_sets_b3c_at_its_own_alpha_beside_table_2s_only_where_they_differ():
+    alpha_runs = {("hc", "mr"): {"b3c": {1.0: [3200.0], 16.0: [-285.0]}, "b3c_coda": {}},
+                  ("hc-k0", "m1-m2"): {"b3c": {1.0: [868.0], 2.0: [920.0]}}}
+    table_2 = {("hc", "mr"): 16.0, ("hc-k0", "m1-m2"): 1.0}
+    note = tables.own_alpha_note(alpha_runs, table_2)
+    assert note.endswith(": hc mr 3200.0 (1) at alpha 1, -285.0 (1) at 16.") and "hc-k0" not in note
+    assert tables.own_alpha_note({("hc-k0", "m1-m2"): alpha_runs[("hc-k0", "m1-m2")]}, table_2) == ""
+
+
 def test_cases_with_one_seed_do_not_take_the_interval_from_cases_with_three(study):
     """Seven one-seed cases have more scores than two three-seed cases, but give no interval: the aggregate keeps
     the three-seed block, says how many cases it leaves out, and the claim stays open on the cases run."""
