@@ -214,6 +214,7 @@ SUITES = (
     "control-1e6",
     "b3c-full-control",
     "b3c-own-alpha",
+    "full-1e6-seed1",
 )
 
 
@@ -277,4 +278,6 @@ def suite(name: str) -> list[Spec]:
         return [Spec("b3c", True, "hc", "mr", s, self_only=True) for s in (0, 1)]
     if name == "b3c-own-alpha":  # B3C on hc mr at alpha 1, the official B3C code's value (Table 2's is 16)
         return [Spec("b3c", False, "hc", "mr", s, alpha=1.0) for s in (0, 1)]
+    if name == "full-1e6-seed1":  # B3C+CODA's seed 1 on hc e at 1e6: is seed 0's fall, beside B3C, one seed's?
+        return [Spec("b3c", True, "hc", "e", 1, iterations=1_000_000, eval_every=50_000)]
     raise ValueError(f"unknown suite {name!r}: {', '.join(SUITES)}")

@@ -290,7 +290,7 @@ class Args:
     suite: str | None = None
     """a named grid (tier1, tier2, tier3, obs, headline-1e6, full-1e6, omiga-full, b3c-partial, reruns,
     omiga-full-seeds, b3c-partial-seeds, omiga-partial, b3c-full, predator-prey, b3c-control, control-1e6,
-    b3c-full-control, b3c-own-alpha; docs/study.md); or give the grid with the options below"""
+    b3c-full-control, b3c-own-alpha, full-1e6-seed1; docs/study.md); or give the grid with the options below"""
     algorithms: tuple[str, ...] = ("b3c",)
     """algorithms of an ad-hoc grid: b3c, omiga, or another key of SCRIPTS in study/suites.py"""
     tasks: tuple[str, ...] = ()

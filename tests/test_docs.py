@@ -65,3 +65,19 @@ def test_the_hyperparameter_page_is_table_2_as_the_code_applies_it():
     for module, names in ((b3c_coda, ("beta", "mixer-embed")), (omiga_coda, ("alpha", "action-eps", "mixer-hidden"))):
         for name in names:
             assert float(defaults[name]) == float(getattr(module.Args(), name.replace("-", "_"))), name
+
+
+def test_every_suite_is_named_in_the_sweeps_help_and_in_the_study_page():
+    """`--suite`'s help and docs/study.md's commands list the suites by hand: a new suite must join both."""
+    import sys
+
+    sys.path.insert(0, os.path.join(ROOT, "study"))
+    import suites
+
+    with open(os.path.join(ROOT, "study", "sweep.py")) as f:
+        help_text = re.search(r'suite: str \| None = None\n    """(.*?)"""', f.read(), re.S).group(1)
+    with open(os.path.join(ROOT, "docs", "study.md")) as f:
+        page = f.read()
+    named = set(re.findall(r"[\w.-]+", help_text))
+    assert [s for s in suites.SUITES if s not in named] == []
+    assert [s for s in suites.SUITES if f"--suite {s} " not in page] == []

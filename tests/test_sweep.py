@@ -28,7 +28,8 @@ def train(spec: suites.Spec, iterations: int, eval_every: int, cwd):
 def test_every_suite_compares_like_with_like():
     """Every run name is unique, and every case of every suite runs both variants on the same seeds."""
     # a rerun pairs with the committed runs (the next test); a control or a one-variant study, with committed runs
-    with_committed = {"reruns", "b3c-control", "control-1e6", "b3c-full-control", "b3c-own-alpha"}
+    with_committed = {"reruns", "b3c-control", "control-1e6", "b3c-full-control", "b3c-own-alpha",
+                      "full-1e6-seed1"}
     for name in set(suites.SUITES) - with_committed:
         specs = suites.suite(name)
         assert len({s.name for s in specs}) == len(specs), name
