@@ -181,14 +181,14 @@ def status(spec: Spec, workdir: str, results_dir: str, iterations: int) -> str:
     run_dir = os.path.join(workdir, "runs", spec.name)
     if finished(run_dir, iterations):
         return "trained"
-    if trained(run_dir):
-        return f"partial ({trained(run_dir):,})"
+    if trained_here := trained(run_dir):
+        return f"partial ({trained_here:,})"
     parked_dir = os.path.join(spec.record(results_dir), "in_progress")
-    if not trained(parked_dir):
+    if not (trained_parked := trained(parked_dir)):
         return "todo"
     with open(os.path.join(parked_dir, "run.json")) as f:  # it resumes only where the same dataset rolls out
         cpu = json.load(f)["starts"][-1]["cpu"]
-    return f"parked ({trained(parked_dir):,} on {cpu})"
+    return f"parked ({trained_parked:,} on {cpu})"
 
 
 def ended(returncode: int) -> str:
