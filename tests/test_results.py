@@ -433,10 +433,11 @@ def test_a_copy_is_read_as_its_own_algorithm_and_a_non_script_is_refused(tmp_pat
 def test_the_readme_results_table_is_what_results_holds():
     """The README's results block is study/report.py's, from the committed results/ (the table; its last line, the
     probability of improvement, needs the bootstrap and is checked by the report's own test)."""
-    table = runs.by_case(runs.read_runs())
+    committed = runs.read_runs()
+    table = runs.by_case(committed)
     with open(os.path.join(os.path.dirname(runs.RESULTS), "README.md")) as f:
         block = f.read().split(report.README_BEGIN)[1].split(report.README_END)[0]
-    expected = tables.readme_table(table, {})
+    expected = tables.readme_table(table, {}, own_alpha=tables.own_alpha_note(*claims.alpha_sweep(committed)))
     assert block.startswith("\n" + expected) and "probability of improvement P(B3C+CODA > B3C)" in block
 
 
