@@ -54,8 +54,8 @@ def trained(folder: str) -> int:
     if not os.path.exists(path):
         return 0
     with open(path) as f:
-        last = f.read().splitlines()[-1]
-    return 0 if last.startswith("iteration") else int(last.split(",")[0])
+        lines = f.read().splitlines()  # the header, then a row per logged iteration
+    return int(lines[-1].split(",")[0]) if len(lines) > 1 else 0
 
 
 def finished(folder: str, iterations: int) -> bool:

@@ -5,6 +5,8 @@ import glob
 import os
 import re
 
+import suites  # study/, on the path by conftest.py
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 
@@ -69,11 +71,6 @@ def test_the_hyperparameter_page_is_table_2_as_the_code_applies_it():
 
 def test_every_suite_is_named_in_the_sweeps_help_and_in_the_study_page():
     """`--suite`'s help and docs/study.md's commands list the suites by hand: a new suite must join both."""
-    import sys
-
-    sys.path.insert(0, os.path.join(ROOT, "study"))
-    import suites
-
     with open(os.path.join(ROOT, "study", "sweep.py")) as f:
         help_text = re.search(r'suite: str \| None = None\n    """(.*?)"""', f.read(), re.S).group(1)
     with open(os.path.join(ROOT, "docs", "study.md")) as f:
